@@ -235,5 +235,29 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
         raise SpecError(f"{p}: not valid TOML ({exc})") from None
 
 
+def _merged(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def read_scene_dict(path: str | Path, chain: tuple = ()) -> dict:
+    """The raw table of a scene file with its ``base`` chain merged in (not yet validated)."""
+    path = Path(path)
+    d = read_toml(path, "scene file")
+    base = d.pop("base", None)
+    if base is None:
+        return d
+    if not isinstance(base, str) or not base:
+        raise SpecError(f"{path}: base must be the path of another scene file")
+    bp = (path.parent / base).resolve()
+    if bp in chain:
+        raise SpecError(f"{path}: base files form a cycle through {bp}")
+    return _merged(read_scene_dict(bp, chain + (path.resolve(),)), d)
+
+
 def load_scene(path: str | Path) -> SceneSpec:
-    return spec_from_dict(read_toml(path, "scene file"), source=str(Path(path).resolve()))
+    """A scene file; ``base = "other.toml"`` (relative to the file) starts from another scene and
+    overrides its keys table by table. Relative paths inside resolve against the named file."""
+    return spec_from_dict(read_scene_dict(Path(path)), source=str(Path(path).resolve()))

@@ -1,13 +1,12 @@
 import pytest
 
-from simscatter.config import SpecError, load_scene, spec_from_dict
+from simscatter.config import SpecError, load_scene, read_scene_dict, spec_from_dict
 
 from conftest import DEFAULT, QUICK
 
 
 def _raw(path):
-    import tomllib
-    return tomllib.loads(path.read_text())
+    return read_scene_dict(path)
 
 
 def test_shipped_scenes_load():
@@ -65,3 +64,17 @@ def test_overrides_are_validated(quick_spec):
     assert s.render.spp == 4 and s.object.shape == "torus" and quick_spec.render.spp == 16
     with pytest.raises(SpecError, match="out of range"):
         quick_spec.with_overrides({"render.spp": 0})
+
+
+def test_base_scene_is_merged_table_by_table(tmp_path):
+    (tmp_path / "a.toml").write_text(DEFAULT.read_text())
+    (tmp_path / "b.toml").write_text('base = "a.toml"\nname = "b"\n[render]\nspp = 3\n')
+    b, a = load_scene(tmp_path / "b.toml"), load_scene(DEFAULT)
+    assert b.name == "b" and b.render.spp == 3
+    assert b.render.sampler == a.render.sampler and b.tank == a.tank  # untouched keys come from the base
+    (tmp_path / "a.toml").write_text('base = "b.toml"\n')
+    with pytest.raises(SpecError, match="cycle"):
+        load_scene(tmp_path / "b.toml")
+    (tmp_path / "c.toml").write_text('base = "missing.toml"\n')
+    with pytest.raises(SpecError, match="not found"):
+        load_scene(tmp_path / "c.toml")
