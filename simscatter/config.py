@@ -55,8 +55,14 @@ class BackdropSpec:
 
 @dataclass(frozen=True)
 class LightingSpec:
-    """Constant indoor illumination: a uniform environment of the given radiance (relative units)."""
+    """Constant indoor illumination (relative radiance units): a uniform environment of ``radiance``
+    plus, when ``ceiling_radiance`` > 0, a square diffuse ceiling panel facing down, centred above the
+    tank. Directional light from above is what polarizes the veiling light (Schechner & Karpel 2005):
+    under uniform light the single-scattering polarization of all directions nearly cancels."""
     radiance: float = _f(0.0, 1e6)
+    ceiling_radiance: float = _f(0.0, 1e6, default=0.0)
+    ceiling_height_m: float = _f(0.0, 50.0, default=0.6)   # panel above the tank centre
+    ceiling_size_m: float = _f(0.01, 50.0, default=1.0)    # side of the square panel
 
 
 @dataclass(frozen=True)
@@ -221,6 +227,10 @@ def spec_from_dict(d: dict, source: str = "") -> SceneSpec:
     if parts["medium"].water_volume_ml > inner_ml * (1 + 1e-9):
         raise SpecError(f"scene.medium.water_volume_ml = {parts['medium'].water_volume_ml} exceeds the "
                         f"tank's inner volume {inner_ml:.1f} ml")
+    top = 0.5 * t.inner_height_m + t.wall_thickness_m
+    if parts["lighting"].ceiling_radiance > 0 and parts["lighting"].ceiling_height_m <= top:
+        raise SpecError(f"scene.lighting.ceiling_height_m = {parts['lighting'].ceiling_height_m} must be above "
+                        f"the tank's top face ({top:.3f} m above its centre)")
     return SceneSpec(name=name, source=source, **parts)
 
 

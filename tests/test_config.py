@@ -78,3 +78,10 @@ def test_base_scene_is_merged_table_by_table(tmp_path):
     (tmp_path / "c.toml").write_text('base = "missing.toml"\n')
     with pytest.raises(SpecError, match="not found"):
         load_scene(tmp_path / "c.toml")
+
+
+def test_ceiling_light_must_be_above_the_tank():
+    spec = load_scene(DEFAULT)
+    with pytest.raises(SpecError, match="ceiling_height_m = 0.1 must be above"):
+        spec.with_overrides({"lighting.ceiling_height_m": 0.1})
+    assert spec.with_overrides({"lighting.ceiling_height_m": 0.1, "lighting.ceiling_radiance": 0.0})

@@ -3,8 +3,9 @@
 World frame = tank frame: origin at the tank centre, +y up, +z towards the camera, metres.
 The tank is two nested smooth dielectric boxes: air|glass (outer faces) and glass|water (inner
 faces, whose interior is the homogeneous medium). Light comes from a constant environment outside
-the tank; it reaches the water only by path sampling, because smooth glass blocks next-event
-estimation (facts file), and a uniform environment is what keeps that estimator's variance low.
+the tank and, optionally, a ceiling panel above it; it reaches the water only by path sampling,
+because smooth glass blocks next-event estimation (facts file), so both are large: a small bright
+lamp would be found by few paths and be noisy.
 """
 from __future__ import annotations
 
@@ -135,6 +136,13 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
                       "bsdf": {"type": "pplastic", "diffuse_reflectance": _spectrum(spec.backdrop.reflectance),
                                "alpha": spec.backdrop.roughness, "int_ior": BACKDROP_IOR, "ext_ior": AIR_IOR}},
     }
+    lit = spec.lighting
+    if lit.ceiling_radiance > 0:  # facing down (-y); null: it emits and neither reflects nor blocks
+        d["ceiling"] = {"type": "rectangle",
+                        "to_world": T().translate([0.0, lit.ceiling_height_m, 0.0]).rotate([1, 0, 0], 90)
+                                       .scale(0.5 * lit.ceiling_size_m),
+                        "emitter": {"type": "area", "radiance": _spectrum(lit.ceiling_radiance)},
+                        "bsdf": {"type": "null"}}
     check_scene_dict(d)
     check_scene_dict({"bsdf": bsdf_dict(material, tank.water_ior)}, "object")
     return d
