@@ -1,4 +1,5 @@
-"""``make bench``: one capture vs a naive capture, the time split, and the noise of the design.
+"""``make bench``: one capture vs a naive capture, the time split, the noise of the design, the cost
+of the polarizing Mie phase function, and the polarization of the veiling light per dose.
 
 Naive capture = what a first attempt does: four renders with a ``polarizer`` sheet in front of the
 camera (theta = -t), plus an ``aov`` render for normals and depth, each building its scene; same
@@ -8,6 +9,9 @@ Prints Markdown; the figures are recorded in BENCHMARKS.md.
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -68,10 +72,10 @@ def _efficiency(spec, material, dose_ml, spp):
     return rel(a, b), rel(c, d)
 
 
-def _ours(spec, material, dose_ml, seed, out):
+def _ours(spec, material, dose_ml, seed, out, clean_reference=False):
     from .writers.mus_polar3d import write_sample
     t0 = time.perf_counter()
-    sample, _ = capture(spec, material, "front", dose_ml, k=3, seed=seed, clean_reference=False)
+    sample, _ = capture(spec, material, "front", dose_ml, k=3, seed=seed, clean_reference=clean_reference)
     t1 = time.perf_counter()
     write_sample(out, sample)
     t = dict(sample.timings_s, write=time.perf_counter() - t1)
@@ -95,18 +99,59 @@ def _noise(spec, material, dose_ml, sampler, spp):
     return rel(mask), rel(~mask)
 
 
+def _phase_cost_child(spec, material, dose_ml, seed, reps: int = 3) -> dict:
+    """Seconds of a capture with the scene's phase model: after a warm-up, the fastest of ``reps``."""
+    best = {}
+    for r in range(reps + 1):
+        t0 = time.perf_counter()
+        sample, _ = capture(spec, material, "front", dose_ml, k=3, seed=seed)
+        t = dict(sample.timings_s, total=time.perf_counter() - t0)
+        if r and t["total"] < best.get("total", np.inf):
+            best = t
+    return best
+
+
+def _phase_cost(args) -> dict:
+    """{model: capture timings}, each model in its own process: Dr.Jit traces every live phase
+    function instance into a kernel's dispatch, so a Mie instance alive in the same process slows
+    the hg render down (measured: hg 1.7 s alone, 2.0 s beside a Mie scene, 128x107 at 64 spp)."""
+    out = {}
+    for model in ("hg", "mie"):
+        cmd = [sys.executable, "-m", "simscatter.bench", "--width", str(args.width), "--height", str(args.height),
+               "--spp", str(args.spp), "--dose-ml", str(args.dose_ml), "--phase-child", model]
+        r = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        out[model] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
+
+
+def _veiling_dop(spec, material, dose_ml, seed) -> float:
+    """Degree of linear polarization of the mean Stokes vector over the object-free pixels."""
+    from .render.groundtruth import trace
+    from .render.scene import camera_geometry, load_scene as build
+    from .render.stokes import render_stokes
+    scene = build(spec, material, coefficients(spec, dose_ml), _front_mesh(spec))
+    mask = trace(scene, camera_geometry(spec), spec.tank.glass_ior, spec.tank.water_ior).mask
+    s = render_stokes(scene, seed, spec.render.spp)[~mask].mean(0)
+    return float(np.hypot(s[1], s[2]) / max(s[0], 1e-12)), float(0.5 * np.degrees(np.arctan2(s[2], s[1])))
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--height", type=int, default=214)
     ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("--dose-ml", type=float, default=30.0)
+    ap.add_argument("--phase-child", choices=("hg", "mie"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     info = _variant.setup()
     spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides(
         {"render.width_px": args.width, "render.height_px": args.height, "render.spp": args.spp})
     material = load_material(spec.object.material)
     seed = 5
+    if args.phase_child:
+        spec = spec.with_overrides({"medium.phase": args.phase_child})
+        print(json.dumps(_phase_cost_child(spec, material, args.dose_ml, seed)))
+        return
     with tempfile.TemporaryDirectory() as out:
         _ours(spec, material, args.dose_ml, seed, out)  # warm-up
         ours = _ours(spec, material, args.dose_ml, seed, out)
@@ -126,6 +171,28 @@ def main(argv=None) -> None:
     eff = (naive / ours["total"]) * (n_naive / n_ours) ** 2
     print(f"noise of I_0 at {args.spp} spp: ours {n_ours:.3f}, through a polarizer {n_naive:.3f}; "
           f"at equal noise the speed-up is {eff:.2f}x (time x variance)\n")
+    cost = _phase_cost(args)
+    print(f"### Phase function cost ({args.dose_ml:g} ml; each model in its own process, fastest of 3 captures)\n")
+    print("| phase | sample render s | clean render s | capture s |\n|---|---|---|---|")
+    for model in ("hg", "mie"):
+        c = cost[model]
+        print(f"| {model} | {c['stokes_render']:.3f} | {c['clean_render']:.3f} | {c['total']:.3f} |")
+    r_render = cost["mie"]["stokes_render"] / cost["hg"]["stokes_render"]
+    r_cap = cost["mie"]["total"] / cost["hg"]["total"]
+    print(f"\nMie / hg: capture (sample + clean reference) **{r_cap:.2f}x** (target <= 1.3x); "
+          f"the turbid render alone **{r_render:.2f}x**\n")
+    w, h, spp = max(4, args.width * 3 // 8), max(4, args.height * 3 // 8), 4 * args.spp
+    vs = spec.with_overrides({"render.width_px": w, "render.height_px": h, "render.spp": spp})
+    uniform = vs.with_overrides({"lighting.ceiling_radiance": 0.0, "lighting.radiance": 1.0})
+    print(f"### Veiling light: DoP of the mean Stokes vector over object-free pixels ({w}x{h}, {spp} spp)\n")
+    print("AoLP in degrees from image right; default stock, default rig (ceiling light) unless noted\n")
+    print("| dose ml | NTU | mie | hg (unpolarized phase) | mie, uniform light only |\n|---|---|---|---|---|")
+    for dose in vs.medium.dose_levels_ml[1:]:
+        row = [_veiling_dop(vs, material, dose, seed), _veiling_dop(vs.with_overrides({"medium.phase": "hg"}),
+               material, dose, seed), _veiling_dop(uniform, material, dose, seed)]
+        print(f"| {dose:g} | {coefficients(vs, dose).ntu:.1f} | "
+              + " | ".join(f"{d:.3f} (AoLP {a:+.0f})" for d, a in row) + " |")
+    print()
     print(f"### Noise at {args.spp} spp (relative per-pixel std of S0, object / backdrop)\n")
     print("| sampler | clean water | " + f"{args.dose_ml:g} ml |\n|---|---|---|")
     for sampler in ("independent", "stratified"):

@@ -32,7 +32,9 @@ CONVENTIONS = {
     "depth": "camera-frame z distance from the pinhole to the surface point [m], 0 off the mask",
     "images": "linear, exposure_gain * I_t, clipped to [0, 1] (sensor saturation)",
     "grayscale": "luminance Y of Mitsuba's linear sRGB Stokes channels (placeholder for the sensor response)",
-    "medium_phase": "Henyey-Greenstein with the Mie g at 550 nm (unpolarized) until the Mie phase matrix lands",
+    "medium_phase": "scene's medium.phase: 'mie' = full Mie scattering matrix of the emulsion (s11, s12, "
+                    "s33, s34 per wavelength, polarizing); 'hg' = Henyey-Greenstein with the Mie g at 550 nm "
+                    "(unpolarized control)",
     "medium_spectra": "sigma_t and albedo on 360-830 nm in 10 nm steps; 360-370 nm reuse 380 nm",
 }
 
@@ -106,17 +108,25 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     turbid = coefficients(spec, dose_ml)
     clean = coefficients(spec, 0.0)
     spp = spp or spec.render.spp
-    scene = load_scene(spec, material, turbid, world, spp=spp)
     cam = camera_geometry(spec)
-    eff_spp = int(scene.sensors()[0].sampler().sample_count())
     t["scene_build"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    stokes = render_stokes(scene, seed, eff_spp)
+    # The clean reference first, in a process without the turbid scene: Dr.Jit traces every live
+    # phase function instance into a kernel's dispatch, so a live Mie plugin slows other renders.
     clean_stokes = None
+    t0 = time.perf_counter()
     if dose_ml > 0 and clean_reference:
         clean_scene = load_scene(spec, material, clean, world, spp=spp)
-        clean_stokes = render_stokes(clean_scene, seed, eff_spp)
+        clean_stokes = render_stokes(clean_scene, seed, int(clean_scene.sensors()[0].sampler().sample_count()))
+        del clean_scene
+    t["clean_render"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    scene = load_scene(spec, material, turbid, world, spp=spp)
+    eff_spp = int(scene.sensors()[0].sampler().sample_count())
+    t["scene_build"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    stokes = render_stokes(scene, seed, eff_spp)
     t["stokes_render"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -15,6 +15,8 @@ import click
 from .config import SpecError
 
 EXIT_BAD_INPUT = 2
+#: measured in BENCHMARKS.md (scalar variant, turbid tank render, Mie plugin vs built-in hg)
+SCALAR_MIE_SLOWDOWN = 70
 
 
 def _fail(msg: str) -> None:
@@ -51,8 +53,13 @@ def info() -> None:
     click.echo(f"why          {v.reason}")
     click.echo(f"libLLVM      {v.libllvm or 'not used'} ({v.libllvm_reason})")
     click.echo(f"threads      {v.threads}")
+    click.echo("phase        simscatter_mie / simscatter_rayleigh: Python phase-function plugins "
+               + ("traced into the render kernel" if v.is_jit else "called once per lane"))
     if not v.is_jit:
         click.echo("note         scalar variant: renders are several times slower; install libllvm19")
+        click.echo("note         the polarizing Mie phase function is a Python plugin, which the scalar variant "
+                   f"calls once per lane: turbid renders are ~{SCALAR_MIE_SLOWDOWN}x slower than with 'hg' "
+                   "(BENCHMARKS.md); 'hg' does not polarize")
 
 
 def _positive_int(name: str, value: int | None) -> None:
@@ -118,7 +125,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     tm = sample.timings_s
     click.echo(f"{sample.name}: {spec.width_px}x{spec.height_px}, {sample.metadata['spp']} spp, "
                f"dose {dose_ml:g} ml, mask {sample.metadata['mask_fraction']:.1%} of the frame; "
-               f"build {tm['scene_build']:.2f} s, render {tm['stokes_render']:.2f} s, "
+               f"build {tm['scene_build']:.2f} s, render {tm['stokes_render']:.2f} s + clean {tm['clean_render']:.2f} s, "
                f"ground truth {tm['ground_truth']:.2f} s, write {t_write:.2f} s, total {time.perf_counter() - t0:.2f} s")
 
 

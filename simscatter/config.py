@@ -104,6 +104,10 @@ class MediumSpec:
     turbidity_curve: str = _f(default="model")
     water_volume_ml: float = _f(0.0, 1e9, default=0.0)  # 0 = the tank's inner volume
     wavelength_step_nm: float = _f(1.0, 50.0, default=10.0)  # spectral grid of the medium, 360-830 nm
+    # "mie": the emulsion's full Mie scattering matrix (polarizes); "hg": Henyey-Greenstein with the
+    # Mie g at 550 nm, Mitsuba's built-in, which never polarizes (an explicitly unpolarized control)
+    phase: str = _f(choices=("mie", "hg"), default="mie")
+    phase_mu_nodes: int = _f(65, 65537, default=2049)  # regular cos(theta) grid of the Mie table
 
 
 @dataclass(frozen=True)

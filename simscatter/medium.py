@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import optics
 from .config import SceneSpec, SpecError
+from .render.phase import PhaseTable
 
 #: Mitsuba's spectral range [nm]. The optics tables start at 380 nm; shorter wavelengths reuse the
 #: 380 nm values (CIE weights there are < 0.01% of the peak).
@@ -44,6 +45,14 @@ class MediumCoefficients:
     sigma_a_per_m: tuple
     g: tuple
     phase_g: float             # g at 550 nm, for the (scalar) Henyey-Greenstein phase function
+    phase_model: str = "hg"    # "mie" (full scattering matrix, phase_table) or "hg" (unpolarized)
+    phase_key: tuple = field(default=(), repr=False, compare=False)  # arguments of the Mie table
+
+    @property
+    def phase_table(self) -> PhaseTable | None:
+        """The Mie scattering matrix on the render grid (computed on first use, cached); None for
+        clear water or the hg model."""
+        return _phase_table(*self.phase_key) if self.phase_key else None
 
     @property
     def sigma_t_per_m(self) -> np.ndarray:
@@ -57,10 +66,23 @@ class MediumCoefficients:
     def at(self, name: str, wavelength_nm: float) -> float:
         return float(np.interp(wavelength_nm, self.wavelength_nm, np.asarray(getattr(self, name))))
 
+    def phase_dict(self) -> dict:
+        """The Mitsuba phase function of this medium."""
+        if self.phase_model == "mie" and self.phase_table is not None:
+            return self.phase_table.to_props()
+        if self.phase_model == "mie":
+            return {"type": "isotropic"}  # clear water: nothing scatters, the phase is never used
+        return {"type": "hg", "g": self.phase_g}
+
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "phase_key"}
         for k in ("wavelength_nm", "sigma_s_per_m", "sigma_a_per_m", "g"):
             d[k] = list(d[k])
+        t = self.phase_table
+        d["phase"] = {"model": self.phase_model, "polarizing": self.phase_model == "mie",
+                      "mu_nodes": int(t.mu.size) if t is not None else 0,
+                      "dop_single_scatter_90deg": ({f"{w:g}_nm": float(np.interp(w, t.wavelength_nm, t.dop(0.0)[:, 0]))
+                                                    for w in (450.0, 550.0, 650.0)} if t is not None else {})}
         d["summary"] = {f"{w:g}_nm": {k: self.at(k, w) for k in ("sigma_s_per_m", "sigma_a_per_m", "g")}
                         | {"sigma_t_per_m": self.at("sigma_s_per_m", w) + self.at("sigma_a_per_m", w)}
                         for w in (450.0, 550.0, 650.0)}
@@ -140,9 +162,23 @@ def coefficients(spec: SceneSpec, dose_ml: float, stock=None, scale: float | Non
     except ValueError as exc:
         raise _bad(exc) from None
     g = np.nan_to_num(np.asarray(mo.g, float)) if dose_ml > 0 else np.zeros(len(wl))
+    model = spec.medium.phase
+    key = ((stock, float(dose_ml), float(water), float(scale), tuple(grid.tolist()), spec.medium.phase_mu_nodes)
+           if model == "mie" and dose_ml > 0 else ())
     return MediumCoefficients(
         dose_ml=float(dose_ml), stock=mo.stock_name, volume_fraction=float(mo.volume_fraction),
         ntu=float(turb), concentration_scale=float(scale), wavelength_nm=tuple(grid.tolist()),
         sigma_s_per_m=tuple(np.asarray(mo.sigma_s_per_m, float).tolist()),
         sigma_a_per_m=tuple(np.asarray(mo.sigma_a_per_m, float).tolist()), g=tuple(g.tolist()),
-        phase_g=float(np.clip(np.interp(PHASE_REFERENCE_NM, grid, g), -0.99, 0.99)))
+        phase_g=float(np.clip(np.interp(PHASE_REFERENCE_NM, grid, g), -0.99, 0.99)),
+        phase_model=model, phase_key=key)
+
+
+@functools.lru_cache(maxsize=16)
+def _phase_table(stock, dose_ml: float, water_ml: float, scale: float, grid_nm: tuple, n_mu: int) -> PhaseTable:
+    """The emulsion's Mie matrix at this dose on the render grid (rows < 380 nm reuse 380 nm)."""
+    grid = np.asarray(grid_nm)
+    angles = np.degrees(np.arccos(np.linspace(1.0, -1.0, n_mu)))  # increasing angle = the mu grid
+    angles[0], angles[-1] = 0.0, 180.0
+    mo = optics.medium_optics(stock, dose_ml, water_ml, np.maximum(grid, OPTICS_MIN_NM), angles, scale)
+    return PhaseTable.from_optics(mo, n_mu, wavelength_nm=grid)

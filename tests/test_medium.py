@@ -41,7 +41,13 @@ def test_scene_uses_the_spectral_medium(variant, quick_spec):
     med = d["tank_water"]["interior"]
     vals = np.array([float(v) for v in med["sigma_t"]["values"].split(",")])
     assert vals == pytest.approx(c.sigma_t_per_m)
-    assert med["phase"]["g"] == pytest.approx(c.at("g", 550.0), abs=1e-6)
+    assert med["phase"]["type"] == "simscatter_mie"  # the default: the emulsion's Mie matrix
+    assert np.array(med["phase"]["data"]).shape == (len(c.wavelength_nm), 2049, 4)
+    # the table's asymmetry matches the optics' g at every render wavelength
+    assert c.phase_table.g == pytest.approx(np.asarray(c.g), abs=1e-4)
+    hg = scene_dict(quick_spec.with_overrides({"medium.phase": "hg"}), load_material("resin"),
+                    coefficients(quick_spec.with_overrides({"medium.phase": "hg"}), 40.0))
+    assert hg["tank_water"]["interior"]["phase"] == {"type": "hg", "g": pytest.approx(c.at("g", 550.0), abs=1e-6)}
 
 
 @pytest.mark.parametrize("dose,msg", [(-1.0, ">= 0"), (float("nan"), "finite"), (1e6, "dose")])

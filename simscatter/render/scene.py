@@ -130,7 +130,7 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
                    "interior": {"type": "homogeneous", "scale": 1.0,
                                 "sigma_t": _regular(medium.wavelength_nm, medium.sigma_t_per_m),
                                 "albedo": _regular(medium.wavelength_nm, medium.albedo),
-                                "phase": {"type": "hg", "g": medium.phase_g}}},
+                                "phase": medium.phase_dict()}},
         BACKDROP_ID: {"type": "rectangle",
                       "to_world": T().translate([0.0, 0.0, backdrop_z]).scale([backdrop_half, backdrop_half, 1.0]),
                       "bsdf": {"type": "pplastic", "diffuse_reflectance": _spectrum(spec.backdrop.reflectance),
@@ -162,6 +162,8 @@ def load_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
                object_world: trimesh.Trimesh, spp: int | None = None, extra: dict | None = None):
     """Build the Mitsuba scene; ``extra`` adds or replaces top-level entries (benchmarks, tests)."""
     import mitsuba as mi
+    from .phase import register
+    register()
     d = scene_dict(spec, material, medium, spp)
     d[OBJECT_ID] = _mitsuba_mesh(object_world, bsdf_dict(material, spec.tank.water_ior))
     if extra:
