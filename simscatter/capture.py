@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, polar
+from . import __version__, camera, polar
 from .config import SceneSpec, SpecError
 from .materials import MaterialSpec
 from .medium import MediumCoefficients, coefficients
@@ -30,7 +30,10 @@ CONVENTIONS = {
     "normals": "unit normals in the camera frame: x right, y up, z towards the camera; "
                "Normal_gt = round((n + 1) / 2 * 255), 0 off the mask",
     "depth": "camera-frame z distance from the pinhole to the surface point [m], 0 off the mask",
-    "images": "linear, exposure_gain * I_t, clipped to [0, 1] (sensor saturation)",
+    "images": "linear, gain * I_t through the micro-polarizers (camera.extinction_ratio), clipped to [0, 1] "
+              "(1 = full well); with camera.noise, shot/read/dark noise and quantization; gain in sensor",
+    "raw": "MuS-Polar3D_Raw/<Object>_<view>/<name>.bmp (8-bit) or .png (12-bit values in 16-bit): the "
+           "2448x2048 mosaic, pixel (r, c) behind the polarizer mosaic_angles_deg[r % 2][c % 2]",
     "grayscale": "luminance Y of Mitsuba's linear sRGB Stokes channels (placeholder for the sensor response)",
     "medium_phase": "scene's medium.phase: 'mie' = full Mie scattering matrix of the emulsion (s11, s12, "
                     "s33, s34 per wavelength, polarizing); 'hg' = Henyey-Greenstein with the Mie g at 550 nm "
@@ -47,6 +50,7 @@ class Capture:
     ground_truth: GroundTruth
     metadata: dict               # everything needed to reproduce the sample (sidecar)
     timings_s: dict = field(default_factory=dict)  # not stored: it would break byte-identical output
+    raw: np.ndarray | None = None  # (2H, 2W) float32 raw mosaic in [0, 1] when camera.mosaic is on
 
 
 def object_name(label: str) -> str:
@@ -71,8 +75,28 @@ def dose_index(spec: SceneSpec, dose_ml: float, index: int | None = None) -> int
                     "pass --index K to name the sample")
 
 
-def exposed(stokes: np.ndarray, gain: float) -> np.ndarray:
-    return np.clip(gain * polar.four_angles(stokes), 0.0, 1.0).astype(np.float32)
+def _sensor(spec: SceneSpec) -> camera.SensorNoise | None:
+    c = spec.camera
+    if c.noise == "off":
+        return None
+    return camera.SensorNoise(full_well_e=c.full_well_e, read_noise_e=c.read_noise_e,
+                              dark_current_e_per_s=c.dark_current_e_per_s, exposure_s=c.exposure_s,
+                              bit_depth=c.bit_depth)
+
+
+def develop(spec: SceneSpec, stokes: np.ndarray, gain: float, noise_seed) -> tuple[np.ndarray, np.ndarray | None]:
+    """Stokes render -> (four images (H, W, 4) in [0, 1], raw mosaic (2H, 2W) or None): through the
+    scene's micro-polarizers (extinction ratio), mosaic and split when ``camera.mosaic`` is on (the
+    render is then at sensor resolution), sensor noise when ``camera.noise`` is on."""
+    c = spec.camera
+    noise = _sensor(spec)
+    if c.mosaic == "off":
+        vals = gain * camera.analyzer_images(stokes, c.extinction_ratio)
+        vals = noise.apply(vals, noise_seed) if noise else np.clip(vals, 0.0, 1.0)
+        return vals.astype(np.float32), None
+    raw = gain * camera.mosaic(stokes, c.extinction_ratio)
+    raw = noise.apply(raw, noise_seed) if noise else np.clip(raw, 0.0, 1.0)
+    return camera.split(raw).astype(np.float32), raw.astype(np.float32)
 
 
 def _versions() -> dict:
@@ -108,7 +132,11 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     turbid = coefficients(spec, dose_ml)
     clean = coefficients(spec, 0.0)
     spp = spp or spec.render.spp
-    cam = camera_geometry(spec)
+    cam = camera_geometry(spec)  # the output images' camera (ground truth)
+    render_spec = spec
+    if spec.camera.mosaic != "off":  # render at sensor resolution: one Stokes value per sensor pixel
+        render_spec = spec.with_overrides({"render.width_px": 2 * spec.width_px,
+                                           "render.height_px": 2 * spec.height_px})
     t["scene_build"] = time.perf_counter() - t0
 
     # The clean reference first, in a process without the turbid scene: Dr.Jit traces every live
@@ -116,13 +144,13 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     clean_stokes = None
     t0 = time.perf_counter()
     if dose_ml > 0 and clean_reference:
-        clean_scene = load_scene(spec, material, clean, world, spp=spp)
+        clean_scene = load_scene(render_spec, material, clean, world, spp=spp)
         clean_stokes = render_stokes(clean_scene, seed, int(clean_scene.sensors()[0].sampler().sample_count()))
         del clean_scene
     t["clean_render"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    scene = load_scene(spec, material, turbid, world, spp=spp)
+    scene = load_scene(render_spec, material, turbid, world, spp=spp)
     eff_spp = int(scene.sensors()[0].sampler().sample_count())
     t["scene_build"] += time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -134,8 +162,17 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     t["ground_truth"] = time.perf_counter() - t0
 
     gain = spec.camera.exposure_gain
-    images = exposed(stokes, gain)
-    clean_images = exposed(clean_stokes, gain) if clean_stokes is not None else images
+    if spec.camera.exposure == "auto":  # set once in clean water, kept while the emulsion goes in
+        ref = clean_stokes if clean_stokes is not None else stokes
+        gain = camera.auto_gain(camera.analyzer_images(ref, spec.camera.extinction_ratio))
+    images, raw = develop(spec, stokes, gain, [seed, k, 1])
+    clean_images, clean_raw = develop(spec, clean_stokes, gain, [seed, 0, 1]) if clean_stokes is not None \
+        else (images, raw)
+    sensor = {"exposure": spec.camera.exposure, "gain_per_radiance": gain,
+              "extinction_ratio": list(spec.camera.extinction_ratio), "mosaic": spec.camera.mosaic,
+              "mosaic_angles_deg": [list(r) for r in camera.MOSAIC_ANGLES_DEG] if raw is not None else None,
+              "render_px": [render_spec.width_px, render_spec.height_px], "noise": spec.camera.noise,
+              "noise_seed": "[seed, k, 1] (numpy PCG64)" if spec.camera.noise != "off" else None}
     mesh_hash = hashlib.sha256(np.ascontiguousarray(mesh_n.vertices, np.float64).tobytes()
                                + np.ascontiguousarray(mesh_n.faces, np.int64).tobytes()).hexdigest()
 
@@ -147,6 +184,7 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
             "material": material.to_dict(),
             "medium": coeffs.to_dict(),
             "camera": cam.to_dict(),
+            "sensor": sensor,
             "object_pose": {"view_rotation": rot.tolist(), "offset_m": list(spec.object.offset_m),
                             "rotation_about": "tank centre", "view_axis_angle_deg": list(VIEWS[view])},
             "mesh": {"source": spec.object.shape, "vertices": int(len(mesh_n.vertices)),
@@ -160,9 +198,9 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
         }
 
     name = f"{obj}_{view}_{k}"
-    sample = Capture(name, images, clean_images, gt, meta(name, turbid, k, images), t)
+    sample = Capture(name, images, clean_images, gt, meta(name, turbid, k, images), t, raw)
     ref = None
     if clean_stokes is not None:
         name0 = f"{obj}_{view}_0"
-        ref = Capture(name0, clean_images, clean_images, gt, meta(name0, clean, 0, clean_images), t)
+        ref = Capture(name0, clean_images, clean_images, gt, meta(name0, clean, 0, clean_images), t, clean_raw)
     return sample, ref

@@ -19,9 +19,10 @@ class SpecError(ValueError):
     """A scene or material file that cannot be used; the message names the key."""
 
 
-def _f(lo=None, hi=None, default=dataclasses.MISSING, choices=None, length=None):
-    """Field with validation metadata: numeric range [lo, hi], allowed choices, list length."""
-    meta = {"lo": lo, "hi": hi, "choices": choices, "length": length}
+def _f(lo=None, hi=None, default=dataclasses.MISSING, choices=None, length=None, inf_ok=False):
+    """Field with validation metadata: numeric range [lo, hi], allowed choices (strings and
+    integers), list length, whether +inf is allowed."""
+    meta = {"lo": lo, "hi": hi, "choices": choices, "length": length, "inf_ok": inf_ok}
     if isinstance(default, list):
         return field(default_factory=lambda d=default: list(d), metadata=meta)
     return field(default=default, metadata=meta)
@@ -72,7 +73,20 @@ class CameraSpec:
     pixel_pitch_um: float = _f(0.5, 50.0)
     focal_length_mm: float = _f(1.0, 1000.0)
     standoff_m: float = _f(0.0, 20.0)  # entrance pupil to the outer face of the front wall
-    exposure_gain: float = _f(0.0, 1e6)  # image value per unit Stokes S0 radiance
+    exposure_gain: float = _f(0.0, 1e6)  # image value per unit Stokes S0 radiance (exposure = "fixed")
+    # "auto": the gain that puts the clean capture's 99.5th percentile at 0.8 (as an operator would)
+    exposure: str = _f(choices=("fixed", "auto"), default="fixed")
+    # micro-polarizer extinction ratios at 0/45/90/135 deg, >= 1; inf = ideal polarizers
+    extinction_ratio: list = _f(1.0, math.inf, default=[math.inf] * 4, length=4, inf_ok=True)
+    # "off": render the four images directly; "bmp8"/"png12": render at sensor resolution, sample
+    # each pixel through its polarizer of the 2x2 pattern, write the raw mosaic, split it
+    mosaic: str = _f(choices=("off", "bmp8", "png12"), default="off")
+    noise: str = _f(choices=("off", "sensor"), default="off")  # shot, read, dark noise; full well; ADC
+    full_well_e: float = _f(1.0, 1e7, default=10500.0)
+    read_noise_e: float = _f(0.0, 1e4, default=3.0)
+    dark_current_e_per_s: float = _f(0.0, 1e6, default=2.0)
+    exposure_s: float = _f(1e-6, 1e3, default=0.02)
+    bit_depth: int = _f(choices=(8, 10, 12, 16), default=12)
 
     @property
     def sensor_width_mm(self) -> float:
@@ -167,7 +181,7 @@ def _check_number(key: str, value: Any, typ: type, meta: dict) -> Any:
         value = int(value)
     else:
         value = float(value)
-    if not math.isfinite(value):
+    if not math.isfinite(value) and not (meta.get("inf_ok") and value == math.inf):
         raise SpecError(f"{key} = {value!r} must be finite")
     lo, hi = meta["lo"], meta["hi"]
     if (lo is not None and value < lo) or (hi is not None and value > hi):
@@ -205,6 +219,9 @@ def build_dataclass(cls, table: Any, prefix: str):
             value = [_check_number(f"{key}[{i}]", v, float, meta) for i, v in enumerate(value)]
         else:
             value = _check_number(key, value, typ, meta)
+            if meta.get("choices") and value not in meta["choices"]:
+                raise SpecError(f"{key} = {value!r} is not allowed; choose one of "
+                                f"{', '.join(str(c) for c in meta['choices'])}")
         out[name] = value
     return cls(**out)
 

@@ -27,7 +27,7 @@ from PIL import Image
 from .. import polar
 from ..capture import Capture
 
-POL_DIR, MAT_DIR = "MuS-Polar3D_Pol", "MuS-Polar3D_Mat"
+POL_DIR, MAT_DIR, RAW_DIR = "MuS-Polar3D_Pol", "MuS-Polar3D_Mat", "MuS-Polar3D_Raw"
 _MAT_HEADER = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: simscatter"
 
 
@@ -69,8 +69,27 @@ def mat_bytes(cap: Capture) -> bytes:
     return bytes(data)
 
 
+def _jsonable(x):
+    """+-inf (ideal polarizers' extinction ratio) as the strings "inf"/"-inf"; NaN stays an error."""
+    if isinstance(x, float) and np.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
 def sidecar_bytes(cap: Capture) -> bytes:
-    return (json.dumps(cap.metadata, indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
+    return (json.dumps(_jsonable(cap.metadata), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
+
+
+def raw_image(cap: Capture) -> tuple[str, Image.Image]:
+    """The raw mosaic as the dataset's Raw folder has it: 8-bit BMP, or 12-bit values in a 16-bit PNG."""
+    if cap.metadata.get("sensor", {}).get("mosaic") == "png12":
+        dn = np.round(np.clip(cap.raw, 0.0, 1.0) * 4095.0).astype(np.uint16)
+        return ".png", Image.fromarray(dn)
+    return ".bmp", Image.fromarray(to_u8(cap.raw))
 
 
 def check_writable(out_dir: Path) -> None:
@@ -105,12 +124,20 @@ def write_sample(out_dir: str | Path, cap: Capture) -> list[Path]:
         _png(pol / "Normal_gt.png", normal_to_u8(cap.ground_truth.normal_cam, cap.ground_truth.mask))
         (stage / f"{cap.name}.json").write_bytes(sidecar_bytes(cap))
         (stage / f"{cap.name}.mat").write_bytes(mat_bytes(cap))
+        written = []
+        if cap.raw is not None:  # MuS-Polar3D_Raw/<Object>_<view>/<name>.bmp
+            ext, img = raw_image(cap)
+            folder = out / RAW_DIR / cap.name.rsplit("_", 1)[0]
+            folder.mkdir(parents=True, exist_ok=True)
+            img.save(stage / f"{cap.name}{ext}", format="PNG" if ext == ".png" else "BMP")
+            os.replace(stage / f"{cap.name}{ext}", folder / f"{cap.name}{ext}")
+            written.append(folder / f"{cap.name}{ext}")
         final_pol = out / POL_DIR / cap.name
         final_json = out / MAT_DIR / f"{cap.name}.json"
         final_mat = out / MAT_DIR / f"{cap.name}.mat"
         _replace_dir(pol, final_pol)
         os.replace(stage / f"{cap.name}.json", final_json)
         os.replace(stage / f"{cap.name}.mat", final_mat)  # last: its presence marks a finished sample
-        return [final_pol, final_json, final_mat]
+        return written + [final_pol, final_json, final_mat]
     finally:
         shutil.rmtree(stage, ignore_errors=True)
