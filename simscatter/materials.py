@@ -23,15 +23,44 @@ MATERIAL_MODELS = ("pplastic",)
 
 @dataclass(frozen=True)
 class MaterialSpec:
+    """A material class: its typical values, and in ``ranges`` the [lo, hi] of each value that a
+    randomized dataset draws from (uniformly; see :meth:`sample`)."""
     name: str = _f()
     model: str = _f()
     ior: float = _f(1.0, 3.0)
     diffuse_albedo: float = _f(0.0, 1.0)
     roughness: float = _f(0.001, 1.0)  # GGX alpha
     specular_weight: float = _f(0.0, 1.0)
+    ranges: dict = dataclasses.field(default_factory=dict, compare=False)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    def sample(self, rng) -> "MaterialSpec":
+        """One member of the class: every ranged value drawn uniformly from its range (numpy rng)."""
+        return dataclasses.replace(self, **{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in sorted(self.ranges.items())})
+
+
+RANGED = ("ior", "diffuse_albedo", "roughness", "specular_weight")
+
+
+def _ranges(table: dict, where: str) -> dict:
+    ranges = table.pop("ranges", {})
+    if not isinstance(ranges, dict):
+        raise SpecError(f"{where}.ranges must be a table of [lo, hi] pairs")
+    bounds = {f.name: f.metadata for f in dataclasses.fields(MaterialSpec)}
+    out = {}
+    for key, pair in ranges.items():
+        if key not in RANGED:
+            raise SpecError(f"{where}.ranges: unknown key '{key}' (allowed: {', '.join(RANGED)})")
+        ok = isinstance(pair, list) and len(pair) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pair)
+        lo, hi = (float(v) for v in pair) if ok else (None, None)
+        meta = bounds[key]
+        if not ok or not (meta["lo"] <= lo <= hi <= meta["hi"]):
+            raise SpecError(f"{where}.ranges.{key} = {pair!r} must be [lo, hi] with "
+                            f"{meta['lo']} <= lo <= hi <= {meta['hi']}")
+        out[key] = (lo, hi)
+    return out
 
 
 def materials_dir() -> Path:
@@ -52,7 +81,13 @@ def load_material(name_or_path: str) -> MaterialSpec:
         if not f.is_file():
             raise SpecError(f"unknown material '{name_or_path}' (presets: {', '.join(material_names())})")
         table = read_toml(f, "material file")
-    spec = build_dataclass(MaterialSpec, table, f"material {name_or_path}")
+    where = f"material {name_or_path}"
+    ranges = _ranges(dict(table), where)
+    table = {k: v for k, v in table.items() if k != "ranges"}
+    spec = dataclasses.replace(build_dataclass(MaterialSpec, table, where), ranges=ranges)
+    for key, (lo, hi) in ranges.items():
+        if not lo <= getattr(spec, key) <= hi:
+            raise SpecError(f"{where}: {key} = {getattr(spec, key)} lies outside its range [{lo}, {hi}]")
     check_polarization_aware(spec.model, f"material {spec.name}")
     return spec
 

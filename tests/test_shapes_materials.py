@@ -65,3 +65,30 @@ def test_depolarizing_bsdf_is_an_error(tmp_path):
         load_material(str(p))
     with pytest.raises(SpecError, match=r"scene\.wall\.bsdf: BSDF plugin 'roughplastic' depolarizes"):
         check_scene_dict({"wall": {"type": "rectangle", "bsdf": {"type": "roughplastic"}}})
+
+
+def test_presets_have_ranges_and_sample_inside_them():
+    import numpy as np
+    from simscatter.materials import RANGED, load_material, material_names
+    for name in material_names():
+        m = load_material(name)
+        assert set(m.ranges) == set(RANGED)
+        a, b = (m.sample(np.random.default_rng(3)) for _ in range(2))
+        assert a == b  # same seed, same member
+        for key, (lo, hi) in m.ranges.items():
+            assert lo <= getattr(a, key) <= hi
+        draws = [m.sample(np.random.default_rng(s)).roughness for s in range(50)]
+        assert max(draws) > min(draws)
+
+
+def test_bad_ranges_are_refused(tmp_path):
+    import pytest
+    from simscatter.config import SpecError
+    from simscatter.materials import load_material
+    base = 'name = "x"\nmodel = "pplastic"\nior = 1.5\ndiffuse_albedo = 0.5\nroughness = 0.3\nspecular_weight = 0.5\n'
+    for ranges, msg in (('[ranges]\nior = [1.6, 1.4]\n', "must be \\[lo, hi\\]"),
+                        ('[ranges]\nshine = [0, 1]\n', "unknown key 'shine'"),
+                        ('[ranges]\nroughness = [0.5, 0.9]\n', "outside its range")):
+        (tmp_path / "x.toml").write_text(base + ranges)
+        with pytest.raises(SpecError, match=msg):
+            load_material(str(tmp_path / "x.toml"))
