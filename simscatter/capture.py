@@ -34,7 +34,7 @@ CONVENTIONS = {
               "(1 = full well); with camera.noise, shot/read/dark noise and quantization; gain in sensor",
     "raw": "MuS-Polar3D_Raw/<Object>_<view>/<name>.bmp (8-bit) or .png (12-bit values in 16-bit): the "
            "2448x2048 mosaic, pixel (r, c) behind the polarizer mosaic_angles_deg[r % 2][c % 2]",
-    "grayscale": "luminance Y of Mitsuba's linear sRGB Stokes channels (placeholder for the sensor response)",
+    "grayscale": "S_k weighted by camera.spectral_response (simscatter_sensor): integral R S_k dl / integral R dl",
     "medium_phase": "scene's medium.phase: 'mie' = full Mie scattering matrix of the emulsion (s11, s12, "
                     "s33, s34 per wavelength, polarizing); 'hg' = Henyey-Greenstein with the Mie g at 550 nm "
                     "(unpolarized control)",

@@ -15,9 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from pathlib import Path
+
 from ..config import SceneSpec
 from ..materials import MaterialSpec, bsdf_dict, check_scene_dict
 from ..medium import MediumCoefficients
+from . import sensor
 
 AIR_IOR = 1.000277
 BACKDROP_IOR = 1.5
@@ -107,14 +110,16 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     """The Mitsuba scene as plain data, without the object (added by :func:`load_scene`)."""
     import mitsuba as mi
     T = mi.ScalarTransform4f
-    tank, cam = spec.tank, camera_geometry(spec)
+    tank, cam, cam_spec = spec.tank, camera_geometry(spec), spec.camera
+    base_dir = Path(spec.source).parent if spec.source else None
     hi = np.array([tank.inner_width_m, tank.inner_height_m, tank.inner_depth_m]) / 2.0
     ho = hi + tank.wall_thickness_m
     backdrop_z = -(ho[2] + spec.backdrop.gap_m)
     backdrop_half = 4.0 * float(ho.max()) + 2.0 * spec.backdrop.gap_m
     d = {
         "type": "scene",
-        "integrator": {"type": "stokes", "integrator": {"type": "volpath", "max_depth": spec.render.max_depth}},
+        "integrator": sensor.integrator_dict({"type": "volpath", "max_depth": spec.render.max_depth},
+                                             *sensor.load_response(cam_spec.spectral_response, base_dir)),
         "sensor": {
             "type": "perspective", "fov": cam.fov_x_deg, "fov_axis": "x", "near_clip": 1e-3, "far_clip": 1e3,
             "to_world": T().look_at(origin=list(cam.origin_m), target=[0, 0, 0], up=list(cam.up)),
@@ -164,6 +169,7 @@ def load_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     import mitsuba as mi
     from .phase import register
     register()
+    sensor.register()
     d = scene_dict(spec, material, medium, spp)
     d[OBJECT_ID] = _mitsuba_mesh(object_world, bsdf_dict(material, spec.tank.water_ior))
     if extra:

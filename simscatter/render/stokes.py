@@ -1,9 +1,10 @@
-"""One Stokes render per capture: ``stokes(volpath)`` gives S0..S3 for every pixel at once.
+"""One Stokes render per capture: S0..S3 for every pixel at once.
 
 Stokes frame (Mitsuba's stokes.cpp): x = image right, y = image up, as the camera looks at the scene;
 S1 = I(0) - I(90), S2 = I(45) - I(135), angles counter-clockwise from image right.
-Spectral variants write each S_k as linear sRGB; the grayscale value is its luminance Y
-(the camera issue replaces this with the sensor's spectral response).
+Scenes render with ``simscatter_sensor`` (:mod:`.sensor`): grayscale S_k weighted by the camera's
+spectral response, after the film's RGB. Mitsuba's own ``stokes`` integrator (tests) writes each S_k
+as linear sRGB; its grayscale is the luminance Y.
 """
 from __future__ import annotations
 
@@ -17,7 +18,10 @@ def render_stokes(scene, seed: int, spp: int | None = None) -> np.ndarray:
     """Render and return (H, W, 4) float64 grayscale S0, S1, S2, S3 (radiance units)."""
     import mitsuba as mi
     img = np.array(mi.render(scene, seed=seed, spp=spp or 0), dtype=np.float64)
-    if img.ndim != 3 or img.shape[2] != 15:
-        raise RuntimeError(f"unexpected stokes film layout {img.shape}; expected RGB + S0..S3 as RGB")
-    s = np.stack([img[..., 3 + 3 * k: 6 + 3 * k] @ LUMINANCE for k in range(4)], axis=-1)
+    if img.ndim == 3 and img.shape[2] == 7:      # simscatter_sensor: RGB + S0..S3 grayscale
+        s = img[..., 3:7]
+    elif img.ndim == 3 and img.shape[2] == 15:   # stokes: RGB + S0..S3 each as RGB
+        s = np.stack([img[..., 3 + 3 * k: 6 + 3 * k] @ LUMINANCE for k in range(4)], axis=-1)
+    else:
+        raise RuntimeError(f"unexpected film layout {img.shape}; expected RGB + S0..S3 (grayscale or RGB)")
     return np.nan_to_num(s, nan=0.0, posinf=0.0, neginf=0.0)
