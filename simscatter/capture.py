@@ -21,7 +21,7 @@ from .materials import MaterialSpec
 from .medium import MediumCoefficients, coefficients
 from .render import variant as _variant
 from .render.groundtruth import GroundTruth
-from .shapes import VIEWS, normalise, resolve, view_rotation
+from .shapes import VIEWS, normalise, resolve, vertex_albedo, view_rotation
 
 CONVENTIONS = {
     "stokes_frame": "x = image right, y = image up, as the camera looks at the scene (Mitsuba stokes.cpp)",
@@ -129,6 +129,7 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     mesh_n = normalise(mesh, spec.object.size_m)
     rot = view_rotation(view)
     world = place_object(mesh_n, rot, spec.object.offset_m)
+    vertex_rgb = vertex_albedo(mesh_n) if spec.object.albedo == "mesh" else None
     turbid = coefficients(spec, dose_ml)
     clean = coefficients(spec, 0.0)
     spp = spp or spec.render.spp
@@ -144,13 +145,13 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     clean_stokes = None
     t0 = time.perf_counter()
     if dose_ml > 0 and clean_reference:
-        clean_scene = load_scene(render_spec, material, clean, world, spp=spp)
+        clean_scene = load_scene(render_spec, material, clean, world, spp=spp, vertex_rgb=vertex_rgb)
         clean_stokes = render_stokes(clean_scene, seed, int(clean_scene.sensors()[0].sampler().sample_count()))
         del clean_scene
     t["clean_render"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    scene = load_scene(render_spec, material, turbid, world, spp=spp)
+    scene = load_scene(render_spec, material, turbid, world, spp=spp, vertex_rgb=vertex_rgb)
     eff_spp = int(scene.sensors()[0].sampler().sample_count())
     t["scene_build"] += time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -189,7 +190,8 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
                             "rotation_about": "tank centre", "view_axis_angle_deg": list(VIEWS[view])},
             "mesh": {"source": spec.object.shape, "vertices": int(len(mesh_n.vertices)),
                      "faces": int(len(mesh_n.faces)), "normalised_sha256": mesh_hash,
-                     "size_m": spec.object.size_m},
+                     "size_m": spec.object.size_m,
+                     "albedo": "mesh colours (luminance of linear sRGB)" if vertex_rgb is not None else "material"},
             "mask_fraction": float(gt.mask.mean()),
             "saturated_fraction": float((imgs >= 1.0).any(axis=-1).mean()),
             "clean_reference": f"{obj}_{view}_0",

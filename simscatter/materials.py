@@ -17,7 +17,8 @@ DEPOLARIZING_BSDFS = frozenset({"diffuse", "plastic", "roughplastic", "principle
                                 "roughdielectric", "thindielectric", "blendbsdf_depolarizing"})
 #: BSDFs that keep the full Mueller matrix.
 POLARIZATION_AWARE_BSDFS = frozenset({"pplastic", "dielectric", "conductor", "roughconductor",
-                                      "measured_polarized", "polarizer", "retarder", "null"})
+                                      "measured_polarized", "polarizer", "retarder", "null",
+                                      "blendbsdf"})  # a linear mix of its children, which are checked too
 MATERIAL_MODELS = ("pplastic",)
 
 

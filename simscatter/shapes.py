@@ -85,6 +85,23 @@ def resolve(shape: str, relative_to: str | Path | None = None) -> tuple[trimesh.
     return load_mesh(p), p.stem
 
 
+def vertex_albedo(mesh: trimesh.Trimesh) -> np.ndarray | None:
+    """Linear RGB albedo in [0, 1] per vertex from the mesh's vertex colours or its texture (sampled
+    at the vertices' UVs: detail finer than the vertex spacing is lost), or None if it has neither."""
+    kind = getattr(mesh.visual, "kind", None)
+    if kind not in ("vertex", "texture"):
+        return None
+    try:
+        visual = mesh.visual.to_color() if kind == "texture" else mesh.visual
+        rgb = np.asarray(visual.vertex_colors, dtype=np.float64)[:, :3] / 255.0
+    except Exception as exc:  # a texture trimesh cannot sample (missing image, bad UVs)
+        raise SpecError(f"cannot read the mesh's colours: {type(exc).__name__}: {exc}") from None
+    if rgb.shape != (len(mesh.vertices), 3) or not np.isfinite(rgb).all():
+        return None
+    # 8-bit colours are sRGB-encoded; albedo is linear
+    return np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+
+
 def normalise(mesh: trimesh.Trimesh, size_m: float) -> trimesh.Trimesh:
     """Centre the bounding box at the origin and scale its largest extent to ``size_m`` metres."""
     v = np.asarray(mesh.vertices, dtype=np.float64)

@@ -92,3 +92,38 @@ def test_bad_ranges_are_refused(tmp_path):
         (tmp_path / "x.toml").write_text(base + ranges)
         with pytest.raises(SpecError, match=msg):
             load_material(str(tmp_path / "x.toml"))
+
+
+def test_mesh_vertex_colours_become_the_albedo(tmp_path, variant):
+    """A sphere coloured bright on its right half and dark on its left renders that way; with
+    object.albedo = "material" the colours are ignored."""
+    import json
+
+    import numpy as np
+    import scipy.io
+    import trimesh
+    from click.testing import CliRunner
+    from simscatter.cli import main
+    from simscatter.shapes import vertex_albedo
+    from conftest import QUICK
+    m = trimesh.creation.icosphere(4)
+    right = m.vertices[:, 0] > 0
+    m.visual.vertex_colors = np.where(right[:, None], [[230, 230, 230, 255]], [[40, 40, 40, 255]]).astype(np.uint8)
+    m.export(tmp_path / "two_tone.ply")
+    lin = vertex_albedo(trimesh.load(tmp_path / "two_tone.ply", force="mesh"))
+    assert lin.max() == pytest.approx(((230 / 255 + 0.055) / 1.055) ** 2.4)   # sRGB decoded
+    assert vertex_albedo(trimesh.creation.icosphere(2)) is None                # no colours: the material's
+    ratios = {}
+    for albedo in ("mesh", "material"):
+        scene = tmp_path / f"{albedo}.toml"
+        scene.write_text(f'base = "{QUICK}"\nname = "t"\n[object]\nshape = "two_tone.ply"\nalbedo = "{albedo}"\n')
+        out = tmp_path / albedo
+        r = CliRunner().invoke(main, ["render", "--scene", str(scene), "--dose-ml", "0", "--spp", "16", "--out", str(out)])
+        assert r.exit_code == 0, r.output
+        mat = scipy.io.loadmat(out / "MuS-Polar3D_Mat" / "TwoTone_front_0.mat")
+        img, mask = mat["images"].mean(-1), mat["mask"].astype(bool)
+        half = np.arange(img.shape[1])[None, :] >= img.shape[1] / 2
+        ratios[albedo] = img[mask & half].mean() / img[mask & ~half].mean()
+        meta = json.loads((out / "MuS-Polar3D_Mat" / "TwoTone_front_0.json").read_text())
+        assert meta["mesh"]["albedo"] == ("material" if albedo == "material" else "mesh colours (luminance of linear sRGB)")
+    assert ratios["mesh"] > 2.0 and ratios["material"] == pytest.approx(1.0, abs=0.15)

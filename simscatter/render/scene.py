@@ -78,9 +78,22 @@ def place_object(mesh: trimesh.Trimesh, rotation: np.ndarray, offset_m) -> trime
     return out
 
 
-def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict):
+#: Rec. 709 luminance of linear RGB: the grey albedo a monochrome camera sees of a coloured vertex
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None):
+    """The object as a Mitsuba mesh. With ``vertex_rgb`` (linear albedo per vertex), its diffuse
+    albedo is that colour's luminance, interpolated over the faces: a ``blendbsdf`` of the material
+    with albedo 0 and 1 weighted by it (pplastic is linear in its albedo and cannot take a
+    ``mesh_attribute`` texture itself, which has no mean())."""
     import mitsuba as mi
     props = mi.Properties()
+    if vertex_rgb is not None:
+        bsdf = {"type": "blendbsdf", "weight": {"type": "mesh_attribute", "name": "vertex_albedo"},
+                "bsdf_0": dict(bsdf, diffuse_reflectance={"type": "spectrum", "value": 0.0}),
+                "bsdf_1": dict(bsdf, diffuse_reflectance={"type": "spectrum", "value": 1.0})}
+        check_scene_dict({"bsdf": bsdf}, "object")
     props["bsdf"] = mi.load_dict(bsdf)
     v = np.ascontiguousarray(mesh.vertices, dtype=np.float32)
     f = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
@@ -90,6 +103,9 @@ def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict):
     for key, data in (("vertex_positions", v), ("faces", f), ("vertex_normals", n)):
         params[key] = type(params[key])(data.ravel())  # Float/UInt32 in JIT, ArrayXf/ArrayXu in scalar
     params.update()
+    if vertex_rgb is not None:
+        grey = np.clip(np.asarray(vertex_rgb) @ _LUMA, 0.0, 1.0)
+        out.add_attribute("vertex_albedo", 1, type(params["vertex_positions"])(np.ascontiguousarray(grey, np.float32)))
     return out
 
 
@@ -164,14 +180,16 @@ def polarizer_sheet(z_m: float, theta_deg: float, half_size_m: float) -> dict:
 
 
 def load_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients,
-               object_world: trimesh.Trimesh, spp: int | None = None, extra: dict | None = None):
-    """Build the Mitsuba scene; ``extra`` adds or replaces top-level entries (benchmarks, tests)."""
+               object_world: trimesh.Trimesh, spp: int | None = None, extra: dict | None = None,
+               vertex_rgb: np.ndarray | None = None):
+    """Build the Mitsuba scene; ``extra`` adds or replaces top-level entries (benchmarks, tests);
+    ``vertex_rgb``: the object's per-vertex albedo (replaces the material's uniform one)."""
     import mitsuba as mi
     from .phase import register
     register()
     sensor.register()
     d = scene_dict(spec, material, medium, spp)
-    d[OBJECT_ID] = _mitsuba_mesh(object_world, bsdf_dict(material, spec.tank.water_ior))
+    d[OBJECT_ID] = _mitsuba_mesh(object_world, bsdf_dict(material, spec.tank.water_ior), vertex_rgb)
     if extra:
         d.update(extra)
     return mi.load_dict(d)
