@@ -16,7 +16,7 @@ from .config import SpecError
 
 EXIT_BAD_INPUT = 2
 #: measured in BENCHMARKS.md (scalar variant, turbid tank render, Mie plugin vs built-in hg)
-SCALAR_MIE_SLOWDOWN = 70
+SCALAR_MIE_SLOWDOWN = 80
 
 
 def _fail(msg: str) -> None:
@@ -60,6 +60,8 @@ def info() -> None:
         click.echo("note         the polarizing Mie phase function is a Python plugin, which the scalar variant "
                    f"calls once per lane: turbid renders are ~{SCALAR_MIE_SLOWDOWN}x slower than with 'hg' "
                    "(BENCHMARKS.md); 'hg' does not polarize")
+        click.echo("note         a spectral response other than cie1931_y runs the Python sensor integrator, "
+                   "also once per lane")
 
 
 def _positive_int(name: str, value: int | None) -> None:

@@ -27,7 +27,7 @@ closed form: the reference for tests.
 
 Both take ``depolarize = true``: the same s11 with a fully depolarizing matrix (the unpolarized
 control). Only spectral polarized variants are supported. In the scalar variant these Python plugins
-run one Python call per lane (turbid renders ~70x slower than with ``hg``, BENCHMARKS.md).
+run one Python call per lane (turbid renders 70-90x slower than with ``hg``, BENCHMARKS.md).
 """
 from __future__ import annotations
 

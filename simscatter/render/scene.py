@@ -122,6 +122,17 @@ def _regular(wavelength_nm, values) -> dict:
             "values": ", ".join(repr(float(v)) for v in np.asarray(values, float))}
 
 
+def _integrator(spec: SceneSpec, base_dir) -> dict:
+    """volpath inside the sensor's spectral response. The scalar variant calls a Python integrator
+    once per lane (16x slower at dose 0), so there the luminance response uses Mitsuba's ``stokes``,
+    which computes the same grayscale (test_sensor.py)."""
+    import mitsuba as mi
+    inner = {"type": "volpath", "max_depth": spec.render.max_depth}
+    if spec.camera.spectral_response == sensor.LUMINANCE_RESPONSE and mi.variant().startswith("scalar"):
+        return {"type": "stokes", "integrator": inner}
+    return sensor.integrator_dict(inner, *sensor.load_response(spec.camera.spectral_response, base_dir))
+
+
 def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients, spp: int | None = None) -> dict:
     """The Mitsuba scene as plain data, without the object (added by :func:`load_scene`)."""
     import mitsuba as mi
@@ -134,8 +145,7 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     backdrop_half = 4.0 * float(ho.max()) + 2.0 * spec.backdrop.gap_m
     d = {
         "type": "scene",
-        "integrator": sensor.integrator_dict({"type": "volpath", "max_depth": spec.render.max_depth},
-                                             *sensor.load_response(cam_spec.spectral_response, base_dir)),
+        "integrator": _integrator(spec, base_dir),
         "sensor": {
             "type": "perspective", "fov": cam.fov_x_deg, "fov_axis": "x", "near_clip": 1e-3, "far_clip": 1e3,
             "to_world": T().look_at(origin=list(cam.origin_m), target=[0, 0, 0], up=list(cam.up)),

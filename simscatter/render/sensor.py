@@ -24,6 +24,7 @@ import numpy as np
 from ..config import SpecError
 
 PLUGIN = "simscatter_sensor"
+LUMINANCE_RESPONSE = "cie1931_y"
 DATA = Path(__file__).parent / "data"
 
 
