@@ -165,7 +165,10 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     gain = spec.camera.exposure_gain
     if spec.camera.exposure == "auto":  # set once in clean water, kept while the emulsion goes in
         ref = clean_stokes if clean_stokes is not None else stokes
-        gain = camera.auto_gain(camera.analyzer_images(ref, spec.camera.extinction_ratio))
+        try:
+            gain = camera.auto_gain(camera.analyzer_images(ref, spec.camera.extinction_ratio))
+        except ValueError as exc:
+            raise SpecError(f"camera.exposure = auto: {exc}") from None
     images, raw = develop(spec, stokes, gain, [seed, k, 1])
     clean_images, clean_raw = develop(spec, clean_stokes, gain, [seed, 0, 1]) if clean_stokes is not None \
         else (images, raw)
