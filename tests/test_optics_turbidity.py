@@ -128,10 +128,15 @@ def test_default_curve():
     assert c.ntu[0] == 0.0 and np.all(np.diff(c.ntu) > 0)
     assert "unpublished" in c.provenance
     doc = optics.default_turbidity_curve.__doc__
-    assert "36000" in doc and "intralipid20" in doc and "0.115" in doc
+    assert "36000" in doc and "intralipid20" in doc and "0.04" in doc
     mo = optics.medium_optics(c.stock_name, 60.0, c.water_volume_ml, [550.0], concentration_scale=c.concentration_scale)
-    assert 10.0 <= mo.sigma_t_per_m[0] <= 40.0
-    assert mo.sigma_t_per_m[0] == pytest.approx(20.0, rel=0.02)
+    assert mo.sigma_t_per_m[0] == pytest.approx(7.0, rel=0.02)
+    # one rig: the curve is the default scene's
+    from simscatter.config import load_scene
+    from conftest import DEFAULT
+    spec = load_scene(DEFAULT)
+    assert (c.concentration_scale, c.water_volume_ml, c.stock_name) == (
+        spec.medium.concentration_scale, spec.water_volume_ml, spec.medium.stock)
     # calibrating on the default curve gives its own scale back
     r = optics.calibrate(c.stock_name, c.water_volume_ml, c.dose_ml, c.ntu)
     assert r.concentration_scale == pytest.approx(c.concentration_scale, rel=1e-9)

@@ -297,8 +297,9 @@ def load_ntu_csv(path) -> tuple[np.ndarray, np.ndarray]:
 DEFAULT_RIG_STOCK = "intralipid20"
 #: Default tank water volume [ml] (an assumption of the foundation's default scene).
 DEFAULT_RIG_WATER_VOLUME_ML = 36000.0
-#: Concentration scale of the default curve [-]: sigma_t(550 nm) = 20 1/m at 60 ml in 36 L.
-DEFAULT_RIG_CONCENTRATION_SCALE = 0.115
+#: Concentration scale of the default curve [-], the default scene's (scenes/mus_polar3d.toml):
+#: sigma_t(550 nm) = 7.0 1/m at 60 ml in 36 L.
+DEFAULT_RIG_CONCENTRATION_SCALE = 0.04
 
 
 @dataclass(frozen=True, eq=False)
@@ -335,16 +336,17 @@ def default_turbidity_curve(water_volume_ml: float = DEFAULT_RIG_WATER_VOLUME_ML
 
     - stock ``intralipid20`` (Michels et al. 2008 fit; the paper's emulsion is unknown),
     - ``water_volume_ml`` = 36000 ml (the foundation's default tank; pass yours),
-    - ``concentration_scale`` = 0.115. Undiluted Intralipid 20% (sigma_s(550) = 104.6 mm^-1) at
-      60 ml in 36 L would give sigma_s(550) = 174 1/m, i.e. optical depth ~17-26 over the 0.10-0.15 m
-      camera-object path: objects would vanish, unlike the paper's images where they stay visible
-      but degraded. The scale puts sigma_t(550) at 60 ml at 20 1/m (the geometric middle of the
-      10-40 1/m that keeps objects visible at 0.1-0.15 m, optical depth 2-3). Physically it is
-      equivalent to a ~2.3% fat Intralipid-like stock, or to a 8.7x larger tank.
+    - ``concentration_scale`` = 0.04, the default scene's. Undiluted Intralipid 20% (sigma_s(550) =
+      104.6 mm^-1) at 60 ml in 36 L would give sigma_s(550) = 174 1/m, i.e. optical depth ~17-26 over
+      the 0.10-0.15 m camera-object path: objects would vanish, unlike the paper's images where they
+      stay visible but degraded. In renders of the default rig (first version, uniform light) the
+      vase stayed visible at 60 ml with this scale, and vanished already at 30 ml with a scale giving
+      12 1/m at 60 ml. Physically it is equivalent to a ~0.8% fat Intralipid-like stock, or to a 25x
+      larger tank.
     - ``base_ntu`` = 0 (pure water; a real tank reads ~0.1-1 NTU before dosing).
 
-    With the defaults the curve is 0, 9.2, 18.4, 27.6, 36.8, 46.0, 55.2 NTU (linear to 0.2%), and
-    sigma_t(550 nm) = 0.06, 3.4, 6.7, 10.1, 13.4, 16.7, 20.1 1/m.
+    With the defaults the curve is 0, 3.2, 6.4, 9.6, 12.8, 16.0, 19.2 NTU (linear to 0.2%), and
+    sigma_t(550 nm) = 0.06, 1.2, 2.4, 3.5, 4.7, 5.9, 7.0 1/m.
     Replace it with measurements via :func:`load_ntu_csv` + :func:`calibrate` when you have them.
     """
     stk = _resolve(stock_name)
