@@ -72,10 +72,10 @@ def _efficiency(spec, material, dose_ml, spp):
     return rel(a, b), rel(c, d)
 
 
-def _ours(spec, material, dose_ml, seed, out, clean_reference=False):
+def _ours(spec, material, dose_ml, seed, out):
     from .writers.mus_polar3d import write_sample
     t0 = time.perf_counter()
-    sample, _ = capture(spec, material, "front", dose_ml, k=3, seed=seed, clean_reference=clean_reference)
+    sample, _ = capture(spec, material, "front", dose_ml, k=3, seed=seed, clean_reference=False)
     t1 = time.perf_counter()
     write_sample(out, sample)
     t = dict(sample.timings_s, write=time.perf_counter() - t1)

@@ -311,15 +311,17 @@ def test_depolarized_mie_renders_what_tabphase_renders(variant, il20):
     assert abs(hg.mean() - b.mean()) > 10 * noise / np.sqrt(a.size)
 
 
-def test_scalar_variant_plugin_agrees(variant, il20, tmp_path):
+def test_scalar_variant_plugin_agrees(variant, il20):
     """The plugins also load and evaluate in the scalar variant (one Python call per lane)."""
-    il20.save(tmp_path / "t.npz")
-    code = f"""
+    code = """
 import numpy as np, drjit as dr, mitsuba as mi
 mi.set_variant("scalar_spectral_polarized")
+from simscatter import optics
 from simscatter.render import phase
 phase.register()
-pf = mi.load_dict(phase.PhaseTable.load({str(tmp_path / 't.npz')!r}).to_props())
+mu = np.linspace(-1.0, 1.0, 2049)
+table = phase.PhaseTable.from_optics(optics.stock_optics("intralipid20", [550.0], np.degrees(np.arccos(mu[::-1]))))
+pf = mi.load_dict(table.to_props())
 mei = dr.zeros(mi.MediumInteraction3f)
 mei.wi = dr.normalize(mi.Vector3f(0.2, 0.3, 0.9)); mei.sh_frame = mi.Frame3f(mei.wi)
 mei.wavelengths = mi.UnpolarizedSpectrum(550.0)

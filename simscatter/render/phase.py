@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -109,14 +108,6 @@ class PhaseTable:
                 for f in (s11, s12, s33, s34)]
         s = np.broadcast_to(np.stack(cols, axis=-1), (len(wavelength_nm), mu.size, 4))
         return cls(np.asarray(wavelength_nm, float), mu, s, source=source)
-
-    def save(self, path) -> None:
-        np.savez(path, wavelength_nm=self.wavelength_nm, mu=self.mu, s=self.s, source=self.source)
-
-    @classmethod
-    def load(cls, path) -> "PhaseTable":
-        with np.load(Path(path)) as z:
-            return cls(z["wavelength_nm"], z["mu"], z["s"], source=str(z["source"]))
 
     def to_props(self, depolarize: bool = False) -> dict:
         """The Mitsuba dict of a ``simscatter_mie`` phase function with this table."""
@@ -200,11 +191,9 @@ def _classes(variant: str):
     import mitsuba as mi
     jit = dr.is_jit_v(mi.Float)
 
-    def flat(a, dtype=np.float32):
-        a = np.ascontiguousarray(a, dtype=dtype).ravel()
-        if not jit:
-            return a  # scalar variant: one lane per call, plain indexing
-        return mi.Float(a) if dtype == np.float32 else mi.UInt32(a)
+    def flat(a):
+        a = np.ascontiguousarray(a, dtype=np.float32).ravel()
+        return mi.Float(a) if jit else a  # scalar variant: one lane per call, plain indexing
 
     def gather(dtype, source, index, active):
         if jit:
