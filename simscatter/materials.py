@@ -45,8 +45,7 @@ class MaterialSpec:
 RANGED = ("ior", "diffuse_albedo", "roughness", "specular_weight")
 
 
-def _ranges(table: dict, where: str) -> dict:
-    ranges = table.pop("ranges", {})
+def _ranges(ranges, where: str) -> dict:
     if not isinstance(ranges, dict):
         raise SpecError(f"{where}.ranges must be a table of [lo, hi] pairs")
     bounds = {f.name: f.metadata for f in dataclasses.fields(MaterialSpec)}
@@ -83,8 +82,8 @@ def load_material(name_or_path: str) -> MaterialSpec:
             raise SpecError(f"unknown material '{name_or_path}' (presets: {', '.join(material_names())})")
         table = read_toml(f, "material file")
     where = f"material {name_or_path}"
-    ranges = _ranges(dict(table), where)
-    table = {k: v for k, v in table.items() if k != "ranges"}
+    table = dict(table)
+    ranges = _ranges(table.pop("ranges", {}), where)
     spec = dataclasses.replace(build_dataclass(MaterialSpec, table, where), ranges=ranges)
     for key, (lo, hi) in ranges.items():
         if not lo <= getattr(spec, key) <= hi:

@@ -12,15 +12,16 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from pathlib import Path
+
 import numpy as np
 import trimesh
-
-from pathlib import Path
 
 from ..config import SceneSpec
 from ..materials import MaterialSpec, bsdf_dict, check_scene_dict
 from ..medium import MediumCoefficients
 from . import sensor
+from .stokes import LUMINANCE
 
 AIR_IOR = 1.000277
 BACKDROP_IOR = 1.5
@@ -78,10 +79,6 @@ def place_object(mesh: trimesh.Trimesh, rotation: np.ndarray, offset_m) -> trime
     return out
 
 
-#: Rec. 709 luminance of linear RGB: the grey albedo a monochrome camera sees of a coloured vertex
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
 def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None):
     """The object as a Mitsuba mesh. With ``vertex_rgb`` (linear albedo per vertex), its diffuse
     albedo is that colour's luminance, interpolated over the faces: a ``blendbsdf`` of the material
@@ -104,7 +101,7 @@ def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | No
         params[key] = type(params[key])(data.ravel())  # Float/UInt32 in JIT, ArrayXf/ArrayXu in scalar
     params.update()
     if vertex_rgb is not None:
-        grey = np.clip(np.asarray(vertex_rgb) @ _LUMA, 0.0, 1.0)
+        grey = np.clip(np.asarray(vertex_rgb) @ LUMINANCE, 0.0, 1.0)  # what a monochrome camera sees
         out.add_attribute("vertex_albedo", 1, type(params["vertex_positions"])(np.ascontiguousarray(grey, np.float32)))
     return out
 
