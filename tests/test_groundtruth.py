@@ -13,8 +13,10 @@ def _refract(d, n, eta):
     return eta * d + (eta * cos_i[:, None] - np.sqrt(k)[:, None]) * n
 
 
-def analytic_sphere(spec, radius_m):
-    """Pinhole rays refracted by the planar air|glass and glass|water faces, hitting a sphere."""
+def analytic_sphere(spec, radius_m, water_segments=False):
+    """Pinhole rays refracted by the planar air|glass and glass|water faces, hitting a sphere.
+    With ``water_segments`` also the rays' water entry points, directions and lengths in water
+    (to the sphere, or to the back wall's inner face)."""
     from simscatter.render.scene import AIR_IOR, camera_geometry
     cam = camera_geometry(spec)
     W, H = cam.width_px, cam.height_px
@@ -39,6 +41,10 @@ def analytic_sphere(spec, radius_m):
     s = -b - np.sqrt(np.maximum(disc, 0))
     p = o + s[:, None] * d
     n = p / radius_m
+    if water_segments:
+        s_back = (-tank.inner_depth_m / 2 - o[:, 2]) / d[:, 2]
+        length = np.where(hit, s, s_back)
+        return hit.reshape(H, W), o.reshape(H, W, 3), d.reshape(H, W, 3), length.reshape(H, W)
     return hit.reshape(H, W), n.reshape(H, W, 3)
 
 
@@ -84,3 +90,23 @@ def test_depth_is_camera_z(traced):
     d = gt.depth_m[gt.mask]
     assert d.min() == pytest.approx(z_cam - r, abs=1e-3)  # nearest point of the sphere
     assert np.all(d <= z_cam + 1e-6) and np.all(gt.depth_m[~gt.mask] == 0)
+
+
+def test_water_segment_matches_analytic(traced):
+    """The line of sight in water (Eq. 1's integration path): entry point, direction and length."""
+    spec, gt = traced
+    hit, o, d, length = analytic_sphere(spec, spec.object.size_m / 2, water_segments=True)
+    # pixels whose analytic ray leaves through the back face (not a side wall) and agree on the mask
+    inside = (np.abs(o + d * length[..., None])[..., :2] < [spec.tank.inner_width_m / 2,
+                                                           spec.tank.inner_height_m / 2]).all(-1)
+    ok = inside & (gt.mask == hit)
+    assert ok.mean() > 0.95
+    assert np.abs(gt.water_entry_m[ok] - o[ok]).max() < 1e-4
+    assert np.abs(gt.water_dir[ok] - d[ok]).max() < 1e-4
+    off = ok & ~hit  # to the flat back wall: the spawned ray's offset only
+    assert np.abs(gt.water_path_m[off] - length[off]).max() < 3e-4
+    on = ok & hit    # to the tessellated sphere, which lies up to its sagitta inside the true one
+    assert np.abs(gt.water_path_m[on] - length[on]).max() < 1e-3
+    # on the mask the path ends at the sphere: shorter than the tank depth minus its radius
+    assert gt.water_path_m[gt.mask].max() < spec.tank.inner_depth_m / 2
+    assert np.all(gt.water_path_m > 0) and np.all(np.isfinite(gt.water_path_m))

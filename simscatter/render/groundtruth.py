@@ -20,6 +20,12 @@ class GroundTruth:
     mask: np.ndarray        # (H, W) bool, object seen through the walls
     normal_cam: np.ndarray  # (H, W, 3) float32 unit normals, camera frame (x right, y up, z to camera); 0 off-mask
     depth_m: np.ndarray     # (H, W) float32 camera-frame z distance to the surface point [m]; 0 off-mask
+    # The pixel-centre ray's first stretch of water (world frame, metres): where it enters through the
+    # front wall's inner face, its unit direction there, and its length to the object (on the mask) or
+    # to the next wall (off it). Eq. 1's line of sight, and the path of the direct transmission t.
+    water_entry_m: np.ndarray | None = None  # (H, W, 3) float32
+    water_dir: np.ndarray | None = None      # (H, W, 3) float32
+    water_path_m: np.ndarray | None = None   # (H, W) float32; 0 where the ray never reaches the water
 
 
 def _shape(scene, shape_id: str):
@@ -39,12 +45,16 @@ def _follow(scene, ray, ptrs, iors, origin, forward):
     hit = mi.Bool(False)
     normal = mi.Vector3f(0.0)
     depth = mi.Float(0.0)
+    in_water = mi.Bool(False)  # on the first stretch of water (entered, not yet left)
+    w_entry, w_dir, w_len = mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0)
     for _ in range(MAX_INTERFACES):
         si = scene.ray_intersect(ray, active)
         valid = active & si.is_valid()
         on_obj = valid & (si.shape == obj)
         on_glass = valid & (si.shape == glass)
         on_water = valid & (si.shape == water)
+        w_len = dr.select(in_water & valid, si.t, w_len)
+        in_water = mi.Bool(False)
         n_sh = si.sh_frame.n
         n_sh = dr.select(dr.dot(n_sh, ray.d) > 0, -n_sh, n_sh)  # face the viewer (open scans)
         hit |= on_obj
@@ -66,8 +76,12 @@ def _follow(scene, ray, ptrs, iors, origin, forward):
         refracted = eta * ray.d + (eta * cos_i - dr.sqrt(dr.maximum(k, 0.0))) * ng
         reflected = ray.d + 2.0 * cos_i * ng
         d_new = dr.normalize(dr.select(k < 0.0, reflected, refracted))
+        enters = on_water & entering & (k >= 0.0) & (w_len == 0.0)  # w_len > 0 once it has left
+        w_entry = dr.select(enters, si.p, w_entry)
+        w_dir = dr.select(enters, d_new, w_dir)
+        in_water = enters
         ray = dr.select(active, si.spawn_ray(d_new), ray)
-    return hit, normal, depth
+    return hit, normal, depth, (w_entry, w_dir, w_len)
 
 
 def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> GroundTruth:
@@ -86,19 +100,25 @@ def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> Gro
         mask = np.zeros(H * W, bool)
         n_world = np.zeros((H * W, 3))
         depth_np = np.zeros(H * W)
+        entry, wdir, wlen = np.zeros((H * W, 3)), np.zeros((H * W, 3)), np.zeros(H * W)
         for i in range(H * W):
             pos = mi.Point2f(((i % W) + 0.5) / W, ((i // W) + 0.5) / H)
             ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
-            h, n, d = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
+            h, n, d, (we, wd, wl) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
             mask[i], n_world[i], depth_np[i] = bool(h), (n[0], n[1], n[2]), float(d)
+            entry[i], wdir[i], wlen[i] = (we[0], we[1], we[2]), (wd[0], wd[1], wd[2]), float(wl)
     else:
         idx = dr.arange(mi.UInt32, W * H)
         pos = mi.Point2f((mi.Float(idx % W) + 0.5) / W, (mi.Float(idx // W) + 0.5) / H)
         ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), pos, mi.Point2f(0.5, 0.5))
-        hit, normal, depth = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
+        hit, normal, depth, (we, wd, wl) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
         mask = np.array(hit, dtype=bool)
-        n_world = np.stack([np.array(c, dtype=np.float64) for c in (normal.x, normal.y, normal.z)], axis=-1)
+
+        def vec(v):
+            return np.stack([np.array(c, dtype=np.float64) for c in (v.x, v.y, v.z)], axis=-1)
+        n_world, entry, wdir = vec(normal), vec(we), vec(wd)
         depth_np = np.array(depth, dtype=np.float64)
+        wlen = np.array(wl, dtype=np.float64)
 
     mask = mask.reshape(H, W)
     rot = cam.world_to_camera()[:3, :3]
@@ -106,4 +126,8 @@ def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> Gro
     norm = np.linalg.norm(n_cam, axis=-1, keepdims=True)
     n_cam = np.where(mask[..., None], n_cam / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
     depth_np = np.where(mask, depth_np.reshape(H, W), 0.0).astype(np.float32)
-    return GroundTruth(mask=mask, normal_cam=n_cam, depth_m=depth_np)
+    wlen = np.where(np.isfinite(wlen), wlen, 0.0)  # a miss after entering cannot happen inside a closed box
+    return GroundTruth(mask=mask, normal_cam=n_cam, depth_m=depth_np,
+                       water_entry_m=entry.reshape(H, W, 3).astype(np.float32),
+                       water_dir=wdir.reshape(H, W, 3).astype(np.float32),
+                       water_path_m=wlen.reshape(H, W).astype(np.float32))
