@@ -15,12 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, camera, polar
+from . import __version__, camera, polar, texture
 from .config import SceneSpec, SpecError
 from .materials import MaterialSpec
 from .medium import MediumCoefficients, coefficients
 from .render import variant as _variant
 from .render.groundtruth import GroundTruth
+from .render.stokes import LUMINANCE as _LUMINANCE
 from .shapes import VIEWS, normalise, resolve, vertex_albedo, view_rotation
 
 CONVENTIONS = {
@@ -127,9 +128,14 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     mesh, source_label = resolve(spec.object.shape, spec.source)
     obj = object_name(label or source_label)
     mesh_n = normalise(mesh, spec.object.size_m)
+    vertex_rgb = vertex_albedo(mesh_n) if spec.object.albedo == "mesh" else None
+    level = spec.object.texture
+    if level != "none":  # grey albedo per vertex of the subdivided mesh: base + procedural noise
+        base = vertex_rgb @ _LUMINANCE if vertex_rgb is not None else material.diffuse_albedo
+        mesh_n, grey = texture.textured(mesh_n, base, level, spec.object.texture_seed)
+        vertex_rgb = np.repeat(grey[:, None], 3, axis=1)
     rot = view_rotation(view)
     world = place_object(mesh_n, rot, spec.object.offset_m)
-    vertex_rgb = vertex_albedo(mesh_n) if spec.object.albedo == "mesh" else None
     turbid = coefficients(spec, dose_ml)
     clean = coefficients(spec, 0.0)
     spp = spp or spec.render.spp
@@ -161,6 +167,15 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     t0 = time.perf_counter()
     gt = trace(scene, cam, spec.tank.glass_ior, spec.tank.water_ior)
     t["ground_truth"] = time.perf_counter() - t0
+    albedo_v = vertex_rgb @ _LUMINANCE if vertex_rgb is not None else np.full(len(world.vertices), material.diffuse_albedo)
+    try:
+        lbp = texture.lbp_mean(texture.imaged_albedo(world, albedo_v, gt.point_m, gt.face_index), gt.mask)
+    except ValueError:  # no pixel inside the eroded mask (object too small or out of view)
+        lbp = None
+    texture_meta = {"level": level, "seed": spec.object.texture_seed if level != "none" else None,
+                    "amplitude": texture.AMPLITUDE.get(level, 0.0),
+                    "lbp_var_8_1_dn2": lbp, "lbp_class": texture.level_of(lbp) if lbp is not None else None,
+                    "lbp_measured_on": "imaged albedo at this frame's size, mask eroded by 1 px (texture.py)"}
 
     gain = spec.camera.exposure_gain
     if spec.camera.exposure == "auto":  # set once in clean water, kept while the emulsion goes in
@@ -195,6 +210,7 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
                      "faces": int(len(mesh_n.faces)), "normalised_sha256": mesh_hash,
                      "size_m": spec.object.size_m,
                      "albedo": "mesh colours (luminance of linear sRGB)" if vertex_rgb is not None else "material"},
+            "texture": texture_meta,
             "mask_fraction": float(gt.mask.mean()),
             "saturated_fraction": float((imgs >= 1.0).any(axis=-1).mean()),
             "clean_reference": f"{obj}_{view}_0",

@@ -48,6 +48,11 @@ class ObjectSpec:
     # "mesh": the mesh's vertex colours or texture are its diffuse albedo when it has them;
     # "material": always the material's uniform diffuse_albedo
     albedo: str = _f(choices=("mesh", "material"), default="mesh")
+    # procedural solid albedo texture added to that albedo, at one of the paper's three texture
+    # richness levels (mean LBP; simscatter/texture.py), and the seed of its pattern (an object's
+    # property: keep it across the views and doses of one object)
+    texture: str = _f(choices=("none", "dull", "balanced", "rich"), default="none")
+    texture_seed: int = _f(0, 2**31 - 1, default=0)
 
 
 @dataclass(frozen=True)

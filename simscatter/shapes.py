@@ -113,6 +113,7 @@ def normalise(mesh: trimesh.Trimesh, size_m: float) -> trimesh.Trimesh:
         raise SpecError("mesh is degenerate (zero extent)")
     out = mesh.copy()
     out.vertices = (v - 0.5 * (lo + hi)) * (size_m / extent)
+    out.vertex_normals = mesh.vertex_normals  # unchanged by a uniform scale; a copy would drop stored ones
     return out
 
 

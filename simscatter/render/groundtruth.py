@@ -26,6 +26,9 @@ class GroundTruth:
     water_entry_m: np.ndarray | None = None  # (H, W, 3) float32
     water_dir: np.ndarray | None = None      # (H, W, 3) float32
     water_path_m: np.ndarray | None = None   # (H, W) float32; 0 where the ray never reaches the water
+    # where the ray meets the object (world frame): the hit point and the mesh face; -1 off the mask
+    point_m: np.ndarray | None = None        # (H, W, 3) float64, 0 off the mask
+    face_index: np.ndarray | None = None     # (H, W) int64
 
 
 def _shape(scene, shape_id: str):
@@ -45,6 +48,7 @@ def _follow(scene, ray, ptrs, iors, origin, forward):
     hit = mi.Bool(False)
     normal = mi.Vector3f(0.0)
     depth = mi.Float(0.0)
+    point, face = mi.Point3f(0.0), mi.UInt32(0)
     in_water = mi.Bool(False)  # on the first stretch of water (entered, not yet left)
     w_entry, w_dir, w_len = mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0)
     for _ in range(MAX_INTERFACES):
@@ -60,6 +64,8 @@ def _follow(scene, ray, ptrs, iors, origin, forward):
         hit |= on_obj
         normal = dr.select(on_obj, n_sh, normal)
         depth = dr.select(on_obj, dr.dot(si.p - origin, forward), depth)
+        point = dr.select(on_obj, si.p, point)
+        face = dr.select(on_obj, si.prim_index, face)
 
         active = on_glass | on_water
         if not dr.any(active):
@@ -81,7 +87,7 @@ def _follow(scene, ray, ptrs, iors, origin, forward):
         w_dir = dr.select(enters, d_new, w_dir)
         in_water = enters
         ray = dr.select(active, si.spawn_ray(d_new), ray)
-    return hit, normal, depth, (w_entry, w_dir, w_len)
+    return hit, normal, depth, (w_entry, w_dir, w_len), (point, face)
 
 
 def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> GroundTruth:
@@ -101,22 +107,25 @@ def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> Gro
         n_world = np.zeros((H * W, 3))
         depth_np = np.zeros(H * W)
         entry, wdir, wlen = np.zeros((H * W, 3)), np.zeros((H * W, 3)), np.zeros(H * W)
+        point, face = np.zeros((H * W, 3)), np.zeros(H * W, np.int64)
         for i in range(H * W):
             pos = mi.Point2f(((i % W) + 0.5) / W, ((i // W) + 0.5) / H)
             ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
-            h, n, d, (we, wd, wl) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
+            h, n, d, (we, wd, wl), (hp, hf) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
+            point[i], face[i] = (hp[0], hp[1], hp[2]), int(hf)
             mask[i], n_world[i], depth_np[i] = bool(h), (n[0], n[1], n[2]), float(d)
             entry[i], wdir[i], wlen[i] = (we[0], we[1], we[2]), (wd[0], wd[1], wd[2]), float(wl)
     else:
         idx = dr.arange(mi.UInt32, W * H)
         pos = mi.Point2f((mi.Float(idx % W) + 0.5) / W, (mi.Float(idx // W) + 0.5) / H)
         ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), pos, mi.Point2f(0.5, 0.5))
-        hit, normal, depth, (we, wd, wl) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
+        hit, normal, depth, (we, wd, wl), (hp, hf) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
         mask = np.array(hit, dtype=bool)
 
         def vec(v):
             return np.stack([np.array(c, dtype=np.float64) for c in (v.x, v.y, v.z)], axis=-1)
-        n_world, entry, wdir = vec(normal), vec(we), vec(wd)
+        n_world, entry, wdir, point = vec(normal), vec(we), vec(wd), vec(hp)
+        face = np.array(hf, dtype=np.int64)
         depth_np = np.array(depth, dtype=np.float64)
         wlen = np.array(wl, dtype=np.float64)
 
@@ -130,4 +139,6 @@ def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> Gro
     return GroundTruth(mask=mask, normal_cam=n_cam, depth_m=depth_np,
                        water_entry_m=entry.reshape(H, W, 3).astype(np.float32),
                        water_dir=wdir.reshape(H, W, 3).astype(np.float32),
-                       water_path_m=wlen.reshape(H, W).astype(np.float32))
+                       water_path_m=wlen.reshape(H, W).astype(np.float32),
+                       point_m=np.where(mask[..., None], point.reshape(H, W, 3), 0.0),
+                       face_index=np.where(mask, face.reshape(H, W), -1))

@@ -75,7 +75,8 @@ def place_object(mesh: trimesh.Trimesh, rotation: np.ndarray, offset_m) -> trime
     m[:3, :3] = rotation
     m[:3, 3] = offset_m
     out = mesh.copy()
-    out.apply_transform(m)
+    out.vertex_normals = mesh.vertex_normals  # a copy drops stored normals (subdivided, scanned)
+    out.apply_transform(m)                    # ...which this then rotates with the mesh
     return out
 
 
