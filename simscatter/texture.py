@@ -60,36 +60,38 @@ def solid_noise(points_m: np.ndarray, seed: int) -> np.ndarray:
     return np.sqrt(2.0 / N_WAVES) * np.cos(np.asarray(points_m, float) @ k.T + phase).sum(axis=1)
 
 
-def subdivide(mesh: trimesh.Trimesh, max_edge_m: float = MAX_EDGE_M) -> trimesh.Trimesh:
+def subdivide(mesh: trimesh.Trimesh, max_edge_m: float = MAX_EDGE_M,
+              vertex_values: np.ndarray | None = None) -> tuple[trimesh.Trimesh, np.ndarray | None]:
     """Split faces until every edge is shorter than ``max_edge_m``. The new vertices lie on the
-    original faces; their normals are the original vertex normals interpolated barycentrically, so
-    the surface shades (and polarizes) as before."""
+    original faces; their normals (and ``vertex_values``, one per original vertex, if given) are
+    interpolated barycentrically from the original vertices, so the surface shades (and polarizes)
+    as before. Returns (mesh, values at the new vertices or None)."""
     v0, f0 = np.asarray(mesh.vertices, float), np.asarray(mesh.faces)
     n0 = np.asarray(mesh.vertex_normals, float)
     v, f, parent = trimesh.remesh.subdivide_to_size(v0, f0, max_edge_m, max_iter=20, return_index=True)
     # one parent face per new vertex (any face using it: vertices on a parent edge interpolate the
-    # same two normals from either side)
+    # same two end points from either side)
     owner = np.empty(len(v), np.int64)
     owner[f.ravel()] = np.repeat(parent, 3)
-    tri = v0[f0[owner]]                                     # (N, 3, 3)
-    bary = trimesh.triangles.points_to_barycentric(tri, v)
-    n = np.einsum("ij,ijk->ik", bary, n0[f0[owner]])
+    corners = f0[owner]                                     # (N, 3) original vertex indices
+    bary = trimesh.triangles.points_to_barycentric(v0[corners], v)
+    n = np.einsum("ij,ijk->ik", bary, n0[corners])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    out = trimesh.Trimesh(vertices=v, faces=f, vertex_normals=n, process=False)
-    return out
+    values = None if vertex_values is None else (bary * np.asarray(vertex_values, float)[corners]).sum(axis=1)
+    return trimesh.Trimesh(vertices=v, faces=f, vertex_normals=n, process=False), values
 
 
 def textured(mesh: trimesh.Trimesh, base_albedo: np.ndarray | float, level: str, seed: int
              ) -> tuple[trimesh.Trimesh, np.ndarray]:
-    """(subdivided mesh, per-vertex grey albedo) for ``level``; the noise lives in the mesh's own
-    (normalised, object) frame, so it moves with the object between views."""
+    """(subdivided mesh, per-vertex grey albedo) for ``level``: ``base_albedo`` (a number or one per
+    vertex of ``mesh``) plus the level's noise. The noise lives in the mesh's own (normalised,
+    object) frame, so it moves with the object between views."""
     if level not in LBP_RANGES:
         raise SpecError(f"object.texture = {level!r}; choose one of {', '.join(LEVELS)}")
-    base = np.broadcast_to(np.asarray(base_albedo, float), (len(mesh.vertices),))
-    fine = subdivide(mesh)
-    if len(fine.vertices) != len(mesh.vertices):  # carry a per-vertex base albedo over to the new vertices
-        closest = trimesh.proximity.ProximityQuery(mesh).vertex(fine.vertices)[1]
-        base = base[closest]
+    per_vertex = np.ndim(base_albedo) > 0
+    fine, base = subdivide(mesh, vertex_values=base_albedo if per_vertex else None)
+    if not per_vertex:
+        base = float(base_albedo)
     albedo = base + AMPLITUDE[level] * solid_noise(fine.vertices, seed)
     return fine, np.clip(albedo, *ALBEDO_LIMITS)
 

@@ -46,11 +46,12 @@ def test_solid_noise_is_unit_seeded_and_band_limited():
 
 def test_subdivision_keeps_the_shape_and_its_smooth_normals():
     m = normalise(builtin("capsule"), 0.12)
-    f = T.subdivide(m)
+    f, x = T.subdivide(m, vertex_values=m.vertices[:, 0])
     assert f.edges_unique_length.max() <= T.MAX_EDGE_M
+    assert np.allclose(x, f.vertices[:, 0])  # a linear attribute is interpolated exactly
     assert f.area == pytest.approx(m.area, rel=1e-9)
     assert np.allclose(np.linalg.norm(f.vertex_normals, axis=1), 1.0)
-    s = T.subdivide(normalise(builtin("sphere"), 0.12))
+    s, _ = T.subdivide(normalise(builtin("sphere"), 0.12))
     radial = s.vertices / np.linalg.norm(s.vertices, axis=1, keepdims=True)
     err = np.degrees(np.arccos(np.clip((s.vertex_normals * radial).sum(1), -1, 1)))
     assert err.max() < 1.0  # interpolated, not the flat faces' normals (up to ~1.2 deg on this sphere)
