@@ -226,5 +226,52 @@ def _plot_medium(path: Path, rows, fit) -> None:
             os.unlink(tmp)
 
 
+
+# --------------------------------------------------------------------------- evaluate (issue 8)
+
+
+@main.command()
+@click.option("--dataset", "dataset_dir", required=True, help="folder in the MuS-Polar3D layout (MuS-Polar3D_Mat/...)")
+@click.option("--method", "method_names", multiple=True,
+              help="descattering method: a built-in (identity, dcp, retinex, schechner_karpel, oracle), "
+                   "module:function, or a shell command with {input} and {output} (.npy files); repeatable; "
+                   "default: every built-in")
+@click.option("--normals", "predictor_names", multiple=True,
+              help="normal predictor: 'sfp' (physics shape from polarization), module:function or a shell "
+                   "command (writes (H, W, 3) normals); repeatable; default: sfp; 'none' to skip")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="report folder")
+@click.option("--make-truth", is_flag=True, help="first compute missing MuS-Polar3D_Truth/<name>.npz from the sidecars "
+                                                  "(one render per sample) for the oracle")
+@click.option("--enhance", "enhance", help="write this method's output into each sample's enhanced_images")
+@click.option("--heatmaps", type=int, default=2, show_default=True, help="error heat maps for this many object-views")
+@bad_input_is_exit_2
+def evaluate(dataset_dir, method_names, predictor_names, out_dir, make_truth, enhance, heatmaps) -> None:
+    """Score descattering methods and normal predictors against the dataset's ground truth."""
+    from .descatter import evaluate as ev
+    from .descatter.methods import BUILTINS, load_method
+    from .descatter.sfp import PREDICTORS
+    from .writers.mus_polar3d import check_writable
+
+    paths = ev.sample_paths(dataset_dir)
+    names = list(method_names) or list(BUILTINS)
+    if len(set(names)) != len(names):
+        raise SpecError("--method: each method once")
+    methods = [load_method(n) for n in names]
+    preds = [] if list(predictor_names) == ["none"] else [load_method(n, PREDICTORS) for n in (predictor_names or ["sfp"])]
+    if enhance is not None and enhance not in names:
+        raise SpecError(f"--enhance {enhance!r} must be one of the --method values ({', '.join(names)})")
+    if heatmaps < 0:
+        raise SpecError(f"--heatmaps = {heatmaps} must be >= 0")
+    for p in paths:  # every sample must load before anything is written
+        ev.load_sample(p)
+    check_writable(Path(out_dir))
+    if make_truth:
+        ev.make_truth(dataset_dir, paths, log=click.echo)
+    res = ev.evaluate(dataset_dir, methods, preds, out_dir, heatmaps=heatmaps, enhance=enhance, log=click.echo)
+    n_fail = sum(r["status"] == "failed" for r in res.image_rows + res.normal_rows)
+    click.echo(f"evaluated {len({r['name'] for r in res.image_rows})} samples x {len(methods)} methods"
+               f"{f', {n_fail} failures (see report.md)' if n_fail else ''}; wrote {Path(out_dir) / 'report.md'}")
+
+
 if __name__ == "__main__":
     main()

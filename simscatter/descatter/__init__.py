@@ -1,0 +1,1 @@
+"""Descattering and normal estimation evaluated against the simulator's ground truth."""

@@ -1,0 +1,163 @@
+"""The oracle's truth maps: the true direct transmission t and backscatter B of a sample.
+
+Image model (Schechner & Karpel 2005): I_t = J_t t + B_t per polarizer angle t.
+
+- ``t`` (H, W): the sensor-response-weighted direct transmission along each pixel's water path,
+  t = sum_l R(l) exp(-sigma_t(l) L) / sum_l R(l), L = the ground truth's ``water_path_m`` (the
+  camera ray's length in water to the object). Exact for the direct light of a grey object under
+  spectrally flat light (the rig's lights are flat); for a coloured object it is an approximation
+  (the true weight would be R times the object's radiance spectrum). ``t_clean`` is the same for
+  clean water (its own absorption): CleanWater = J t_clean, so the oracle's target is
+  J t_clean = (I - B) t_clean / t.
+- ``B`` (H, W, 4): the four angle images of the same scene (same spec, seed, spp, medium, gain)
+  rendered with the object a perfect absorber (a ``pplastic`` with diffuse and specular reflectance
+  0: it reflects nothing), noise off. Every photon that reaches the camera then never touched the
+  object: on the mask exactly the veiling light in front of it; off the mask what the medium and
+  the backdrop give, which the sample's images also hold, less the object's light scattered in
+  the water (tests/test_descatter_truth.py measures how close). Clean water's own backscatter is
+  taken as 0 (pure water's scattering is ~1e-3 /m).
+
+Stored per sample as ``MuS-Polar3D_Truth/<name>.npz`` (t, t_clean, B, mask: float32/bool), next to
+the dataset's folders so the authors' loaders never see it; written atomically and byte-identically
+(fixed zip timestamps).
+"""
+from __future__ import annotations
+
+import dataclasses
+import io
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+TRUTH_DIR = "MuS-Polar3D_Truth"
+
+
+@dataclass(frozen=True)
+class TruthMaps:
+    t: np.ndarray         # (H, W) float32 direct transmission at the sample's dose
+    t_clean: np.ndarray   # (H, W) float32 the same in clean water
+    B: np.ndarray         # (H, W, 4) float32 backscatter per polarizer angle (image units)
+    mask: np.ndarray      # (H, W) bool, where t and B describe the object's line of sight
+
+
+def response_weighted_transmission(wavelength_nm, sigma_t_per_m, path_m, response_wl_nm, response) -> np.ndarray:
+    """sum_l R(l) exp(-sigma_t(l) L) / sum_l R(l) on the medium's wavelength grid, per path length."""
+    wl = np.asarray(wavelength_nm, np.float64)
+    r = np.interp(wl, np.asarray(response_wl_nm, np.float64), np.asarray(response, np.float64), left=0.0, right=0.0)
+    if not r.sum() > 0:
+        raise ValueError("the spectral response is zero on the medium's wavelength grid")
+    w = r / r.sum()
+    L = np.asarray(path_m, np.float64)
+    return np.tensordot(np.exp(-np.multiply.outer(L, np.asarray(sigma_t_per_m, np.float64))), w, axes=([-1], [0]))
+
+
+def absorber(material):
+    """The material made a perfect absorber (reflects nothing, still polarization aware)."""
+    return dataclasses.replace(material, diffuse_albedo=0.0, specular_weight=0.0)
+
+
+def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: int, gain: float) -> TruthMaps:
+    """t and B of the sample ``capture(spec, material, view, dose_ml, seed=seed, spp=spp)`` whose
+    images used ``gain`` (the sidecar's ``sensor.gain_per_radiance``). One extra render (B)."""
+    from ..capture import develop
+    from ..medium import coefficients
+    from ..render import sensor as _sensor
+    from ..render import variant as _variant
+    from ..render.groundtruth import trace
+    from ..render.scene import camera_geometry, load_scene, place_object
+    from ..render.stokes import render_stokes
+    from ..shapes import normalise, resolve, view_rotation
+
+    _variant.setup()
+    mesh, _ = resolve(spec.object.shape, spec.source)
+    world = place_object(normalise(mesh, spec.object.size_m), view_rotation(view), spec.object.offset_m)
+    turbid, clean = coefficients(spec, dose_ml), coefficients(spec, 0.0)
+    cam = camera_geometry(spec)
+    render_spec = spec
+    if spec.camera.mosaic != "off":
+        render_spec = spec.with_overrides({"render.width_px": 2 * spec.width_px, "render.height_px": 2 * spec.height_px})
+    scene = load_scene(render_spec, absorber(material), turbid, world, spp=spp, vertex_rgb=None)
+    stokes = render_stokes(scene, seed, int(scene.sensors()[0].sampler().sample_count()))
+    gt = trace(scene, cam, spec.tank.glass_ior, spec.tank.water_ior)
+    del scene
+    quiet = spec.with_overrides({"camera.noise": "off"})
+    b, _ = develop(quiet, stokes, gain, None)
+    base_dir = Path(spec.source).parent if spec.source else None
+    rwl, r = _sensor.load_response(spec.camera.spectral_response, base_dir)
+    L = np.where(gt.mask, gt.water_path_m, 0.0)
+    t = response_weighted_transmission(turbid.wavelength_nm, turbid.sigma_t_per_m, L, rwl, r)
+    t0 = response_weighted_transmission(clean.wavelength_nm, clean.sigma_t_per_m, L, rwl, r)
+    return TruthMaps(t=t.astype(np.float32), t_clean=t0.astype(np.float32), B=b.astype(np.float32),
+                     mask=gt.mask.astype(bool))
+
+
+def material_from_dict(d: dict):
+    from ..materials import MaterialSpec
+    fields = {f.name for f in dataclasses.fields(MaterialSpec)}
+    kw = {k: v for k, v in d.items() if k in fields and k != "ranges"}
+    return MaterialSpec(**kw, ranges={k: tuple(v) for k, v in d.get("ranges", {}).items()})
+
+
+def truth_from_sidecar(sidecar: dict, scene_dir: str | Path | None = None) -> TruthMaps:
+    """Recompute a sample's truth from its JSON sidecar (scene spec, material, view, dose, seed, spp,
+    gain). ``scene_dir``: where relative paths in the spec (a spectral response CSV) resolve."""
+    from ..config import spec_from_dict
+    src = str(Path(scene_dir) / sidecar.get("scene_file", "scene.toml")) if scene_dir else ""
+    spec = spec_from_dict(sidecar["scene"], source=src)
+    return compute_truth(spec, material_from_dict(sidecar["material"]), sidecar["view"], float(sidecar["dose_ml"]),
+                         seed=int(sidecar["seed"]), spp=int(sidecar["spp"]),
+                         gain=float(sidecar["sensor"]["gain_per_radiance"]))
+
+
+def truth_path(dataset_dir: str | Path, name: str) -> Path:
+    return Path(dataset_dir) / TRUTH_DIR / f"{name}.npz"
+
+
+def truth_bytes(maps: TruthMaps) -> bytes:
+    """The .npz as bytes: an uncompressed zip of .npy arrays with fixed timestamps (np.load reads it)."""
+    arrays = {"t": maps.t.astype(np.float32), "t_clean": maps.t_clean.astype(np.float32),
+              "B": maps.B.astype(np.float32), "mask": maps.mask.astype(bool)}
+    for k, v in arrays.items():
+        if v.dtype.kind == "f" and not np.isfinite(v).all():
+            raise ValueError(f"non-finite values in truth map '{k}'; refusing to write")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as z:
+        for k, v in arrays.items():
+            b = io.BytesIO()
+            np.lib.format.write_array(b, np.ascontiguousarray(v), allow_pickle=False)
+            z.writestr(zipfile.ZipInfo(f"{k}.npy", date_time=(1980, 1, 1, 0, 0, 0)), b.getvalue())
+    return buf.getvalue()
+
+
+def write_truth(dataset_dir: str | Path, name: str, maps: TruthMaps) -> Path:
+    """Write ``MuS-Polar3D_Truth/<name>.npz`` atomically (temp file + rename)."""
+    path = truth_path(dataset_dir, name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = truth_bytes(maps)
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".npz", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def read_truth(path: str | Path) -> TruthMaps:
+    with np.load(path, allow_pickle=False) as z:
+        return TruthMaps(t=z["t"], t_clean=z["t_clean"], B=z["B"], mask=z["mask"].astype(bool))
+
+
+def oracle_restore(images: np.ndarray, maps: TruthMaps, mask: np.ndarray, t_min: float = 1e-3) -> np.ndarray:
+    """J t_clean = (I - B) t_clean / t inside ``mask`` (clipped to [0, 1]); the input elsewhere."""
+    imgs = np.asarray(images, np.float64)
+    m = np.asarray(mask, bool) & maps.mask
+    t = np.maximum(maps.t.astype(np.float64), t_min)
+    j = (imgs - maps.B) * (maps.t_clean / t)[..., None]
+    return np.where(m[..., None], np.clip(j, 0.0, 1.0), imgs)
