@@ -286,6 +286,9 @@ def _cell(row: dict | None, key: str, digits: int) -> str:
 
 def markdown(res: Results, img_agg: list, nrm_agg: list) -> str:
     from .methods import LABELS
+
+    def label(m):
+        return LABELS.get(m, m).replace("|", "/")
     doses = res.doses
     lines = ["# Descattering evaluation", ""]
     n_samples = len({r["name"] for r in res.image_rows})
@@ -303,7 +306,7 @@ def markdown(res: Results, img_agg: list, nrm_agg: list) -> str:
         lines += [f"## {title}", "", header, sep]
         for m in res.methods:
             cells = [_cell(idx.get((m, k)), key, digits) for k, _ in doses] + [_cell(idx.get((m, "all")), key, digits)]
-            lines.append(f"| {LABELS.get(m, m)} | " + " | ".join(cells) + " |")
+            lines.append(f"| {label(m)} | " + " | ".join(cells) + " |")
         lines.append("")
     if res.predictors:
         nidx = {(r["predictor"], r["input"], r["dose_index"]): r for r in nrm_agg}
@@ -317,7 +320,7 @@ def markdown(res: Results, img_agg: list, nrm_agg: list) -> str:
             for m in res.methods:
                 cells = [_cell(nidx.get((pr, m, k)), "mae_deg", 2) for k, _ in doses]
                 cells.append(_cell(nidx.get((pr, m, "all")), "mae_deg", 2))
-                lines.append(f"| {pr} | {LABELS.get(m, m)} | " + " | ".join(cells) + " |")
+                lines.append(f"| {label(pr)} | {label(m)} | " + " | ".join(cells) + " |")
         lines += ["", "## Normal estimation over all doses", "",
                   "| predictor | input | mean [deg] | median [deg] | RMSE [deg] | < 11.25 deg [%] | < 22.5 deg [%] | < 30 deg [%] |",
                   "|---|---|---|---|---|---|---|---|"]
@@ -325,7 +328,7 @@ def markdown(res: Results, img_agg: list, nrm_agg: list) -> str:
             for m in res.methods:
                 r = nidx.get((pr, m, "all"))
                 cells = [_cell(r, k, 2) for k in M.NORMAL_KEYS]
-                lines.append(f"| {pr} | {LABELS.get(m, m)} | " + " | ".join(cells) + " |")
+                lines.append(f"| {label(pr)} | {label(m)} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## Notes", ""] + [f"- {n}" for n in res.notes] + [""]
     fails = [r for r in res.image_rows if r["status"] == "failed"]

@@ -218,7 +218,7 @@ class Method:
 
     @property
     def label(self) -> str:
-        return LABELS.get(self.name, self.name)
+        return LABELS.get(self.name, self.name).replace("|", "/")
 
 
 _PY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
