@@ -85,7 +85,7 @@ def schechner_karpel_estimate(images: np.ndarray, background_mask: np.ndarray) -
 
 def schechner_karpel(images: np.ndarray, background_mask: np.ndarray | None = None, *,
                      estimate: SKEstimate | None = None, t_min: float = 0.05, p_min: float = 0.01,
-                     return_maps: bool = False):
+                     smooth_px: float = 0.0, return_maps: bool = False):
     """Schechner-Karpel descattering of the four angle images (H, W, 4).
 
     With the backscatter polarized at AoP a with DoP p_scat (the object's own light taken as
@@ -93,7 +93,9 @@ def schechner_karpel(images: np.ndarray, background_mask: np.ndarray | None = No
     comes from the backscatter alone: B = (I_par - I_perp) / p_scat (total intensity S0 units),
     t = 1 - B / B_inf, and per angle J_t = (I_t - B_t) / t with B_t = B/2 (1 + p_scat cos 2(t - a)).
     t is clipped to [t_min, 1] and B to [0, S0]; p_scat below ``p_min`` is refused (the backscatter
-    carries no usable polarization). Returns J (H, W, 4), or (J, t, B_images) with ``return_maps``."""
+    carries no usable polarization). ``smooth_px`` > 0: the polarization difference is first smoothed
+    with a Gaussian of that sigma [px] (B varies slowly; dividing by p_scat ~ 0.2 multiplies the
+    pixel noise by ~5). Returns J (H, W, 4), or (J, t, B_images) with ``return_maps``."""
     imgs = np.asarray(images, np.float64)
     est = estimate or schechner_karpel_estimate(imgs, background_mask)
     if est.p_scat < p_min:
@@ -103,6 +105,8 @@ def schechner_karpel(images: np.ndarray, background_mask: np.ndarray | None = No
     s = polar.stokes_from_images(imgs)
     a = est.aop_scat_rad
     diff = s[..., 1] * np.cos(2 * a) + s[..., 2] * np.sin(2 * a)
+    if smooth_px > 0:
+        diff = ndimage.gaussian_filter(diff, smooth_px, mode="nearest")
     b = np.clip(diff / est.p_scat, 0.0, s[..., 0])
     t = np.clip(1.0 - b / est.b_inf, t_min, 1.0)
     ang = np.radians(polar.ANGLES_DEG)
@@ -115,7 +119,11 @@ def _schechner_karpel_method(images, meta):
     mask = np.asarray(meta["mask"], bool)
     # object-free pixels: off the mask and at least 3 px from it (its blurred, forward-scattered rim)
     bg = ~ndimage.binary_dilation(mask, iterations=3)
-    return schechner_karpel(images, bg if bg.any() else ~mask)
+    # B smoothed over ~1 % of the image width (1.6 px at 160 px, 12 px at the dataset's 1224)
+    return schechner_karpel(images, bg if bg.any() else ~mask, smooth_px=SK_SMOOTH_FRACTION * images.shape[1])
+
+
+SK_SMOOTH_FRACTION = 0.01
 
 
 # --------------------------------------------------------------------------- DCP
