@@ -22,8 +22,10 @@ Built-ins (``BUILTINS``):
   2005: B_inf and the backscatter's DoP p_scat and AoP from object-free pixels
   (:func:`schechner_karpel_estimate`), then B = (I_par - I_perp) / p_scat, t = 1 - B / B_inf,
   J = (I - B) / t (:func:`schechner_karpel`).
-- ``oracle``: the simulator's truth, J = (I - B) t_clean / t inside the mask (``truth.py``), the
-  physical upper bound of any method that keeps the image model I = J t + B.
+- ``oracle``: the simulator's truth, J = (I - B) t_clean / t inside the mask (``truth.py``): the
+  exact inverse of I = J t + B with the true B and the true direct transmission t. Forward-scattered
+  object light makes I - B > J t in the emulsion, so it over-brightens the object at high doses
+  (BENCHMARKS.md, "Descattering evaluation"): a bound on backscatter removal, not on PSNR.
 
 A user's method: ``package.module:function`` (imported; the function takes ``images`` or
 ``(images, meta)``), or a shell command holding ``{input}`` and ``{output}`` (and optionally
