@@ -111,10 +111,15 @@ def _versions() -> dict:
 
 def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, *,
             k: int, seed: int, label: str | None = None, spp: int | None = None,
-            clean_reference: bool = True) -> tuple[Capture, Capture | None]:
+            clean_reference: bool = True, reference: Capture | None = None) -> tuple[Capture, Capture | None]:
     """Render one sample and its clean reference. Returns (sample, clean) where ``clean`` is None
     when the dose itself is 0 (the sample is its own clean reference) or ``clean_reference`` is False
-    (then the sample's CleanWater holds its own images: benchmarks only)."""
+    (then the sample's CleanWater holds its own images: benchmarks only).
+
+    ``reference``: the clean (k = 0) capture of the same spec, material and view from an earlier
+    call (sweeps: one per object and view). Its images (CleanWater), ground truth and exposure gain
+    are reused instead of rendering the clean scene and tracing the ground truth again; ``clean``
+    is then None. With the same seed the bytes equal those of a call without it."""
     from .render.groundtruth import trace
     from .render.scene import camera_geometry, load_scene, place_object
     from .render.stokes import render_stokes
@@ -124,6 +129,8 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     info = _variant.setup()
     if view not in VIEWS:
         raise SpecError(f"unknown view '{view}' (views: {', '.join(VIEWS)})")
+    if reference is not None and (reference.metadata.get("view") != view or reference.metadata.get("dose_index") != 0):
+        raise ValueError(f"reference {reference.name} is not the clean (k = 0) capture of view '{view}'")
     mesh, source_label = resolve(spec.object.shape, spec.source)
     obj = object_name(label or source_label)
     mesh_n = normalise(mesh, spec.object.size_m)
@@ -144,7 +151,7 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     # phase function instance into a kernel's dispatch, so a live Mie plugin slows other renders.
     clean_stokes = None
     t0 = time.perf_counter()
-    if dose_ml > 0 and clean_reference:
+    if dose_ml > 0 and clean_reference and reference is None:
         clean_scene = load_scene(render_spec, material, clean, world, spp=spp, vertex_rgb=vertex_rgb)
         clean_stokes = render_stokes(clean_scene, seed, int(clean_scene.sensors()[0].sampler().sample_count()))
         del clean_scene
@@ -159,19 +166,24 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     t["stokes_render"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    gt = trace(scene, cam, spec.tank.glass_ior, spec.tank.water_ior)
+    gt = reference.ground_truth if reference is not None else trace(scene, cam, spec.tank.glass_ior, spec.tank.water_ior)
     t["ground_truth"] = time.perf_counter() - t0
 
     gain = spec.camera.exposure_gain
-    if spec.camera.exposure == "auto":  # set once in clean water, kept while the emulsion goes in
+    if reference is not None:  # the clean capture's gain (auto exposure: set from it)
+        gain = reference.metadata["sensor"]["gain_per_radiance"]
+    elif spec.camera.exposure == "auto":  # set once in clean water, kept while the emulsion goes in
         ref = clean_stokes if clean_stokes is not None else stokes
         try:
             gain = camera.auto_gain(camera.analyzer_images(ref, spec.camera.extinction_ratio))
         except ValueError as exc:
             raise SpecError(f"camera.exposure = auto: {exc}") from None
     images, raw = develop(spec, stokes, gain, [seed, k, 1])
-    clean_images, clean_raw = develop(spec, clean_stokes, gain, [seed, 0, 1]) if clean_stokes is not None \
-        else (images, raw)
+    if reference is not None:
+        clean_images, clean_raw = reference.images, reference.raw
+    else:
+        clean_images, clean_raw = develop(spec, clean_stokes, gain, [seed, 0, 1]) if clean_stokes is not None \
+            else (images, raw)
     sensor = {"exposure": spec.camera.exposure, "gain_per_radiance": gain,
               "extinction_ratio": list(spec.camera.extinction_ratio), "mosaic": spec.camera.mosaic,
               "mosaic_angles_deg": [list(r) for r in camera.MOSAIC_ANGLES_DEG] if raw is not None else None,

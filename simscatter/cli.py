@@ -226,5 +226,136 @@ def _plot_medium(path: Path, rows, fit) -> None:
             os.unlink(tmp)
 
 
+
+# --- sweeps and pretraining sets (simscatter.sweep) ---------------------------------------------
+
+def _executor(workers: int, scheduler: str | None, kind: str, threads: int | None):
+    from .sweep import executors
+    _positive_int("--workers", workers)
+    _positive_int("--threads", threads)
+    if scheduler or kind == "dask":
+        return executors.DaskExecutor(workers, scheduler, threads)
+    if workers == 1 and kind == "auto":
+        return executors.InProcess(threads)
+    if kind == "auto":
+        try:
+            import dask.distributed  # noqa: F401
+            return executors.DaskExecutor(workers, None, threads)
+        except ImportError:
+            pass
+    return executors.ProcessPool(workers, threads)
+
+
+def _base_overrides(spp, width, height, seed) -> dict:
+    for n, v in (("--spp", spp), ("--width", width), ("--height", height)):
+        _positive_int(n, v)
+    if seed is not None and not 0 <= seed < 2**31:
+        raise SpecError(f"--seed = {seed} must be in [0, 2^31)")
+    ovr = {"render.spp": spp, "render.width_px": width, "render.height_px": height, "render.seed": seed}
+    return {k: v for k, v in ovr.items() if v is not None}
+
+
+def _finish(summary, out_dir, executor) -> None:
+    click.echo(f"{summary.ok}/{summary.total} samples in {out_dir} ({summary.resumed} already done, "
+               f"{summary.attempted} rendered by this run, {executor.name}, {summary.seconds:.1f} s); "
+               + ", ".join(f"{k} {v}" for k, v in summary.counts.items()) + " rows in the split lists")
+    if summary.failed:
+        click.echo(f"simscatter: {summary.failed} of {summary.total} samples failed: see {Path(out_dir) / 'manifest.csv'}",
+                   err=True)
+        sys.exit(1)
+
+
+def _canonical(cmd: str, pairs) -> str:
+    """The command as the dataset README records it: the options that decide the bytes only."""
+    return " ".join([f"simscatter {cmd}"] + [f"{k} {v}" for k, v in pairs if v not in (None, False)])
+
+
+_sweep_common = [
+    click.option("--scene", "scene_path", required=True, help="scene TOML file"),
+    click.option("--objects", "objects_spec", required=True,
+                 help="folder with objects.csv (file,material[,name][,split]) or shapes: sphere,vase:glazed_ceramic"),
+    click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output folder"),
+    click.option("--workers", type=int, default=1, show_default=True,
+                 help="worker processes on this machine (> 1: a Dask LocalCluster, or a process pool)"),
+    click.option("--scheduler", help="address of a running Dask scheduler (tcp://host:port); workers share --out"),
+    click.option("--executor", "kind", type=click.Choice(["auto", "process", "dask"]), default="auto",
+                 show_default=True, help="with --workers > 1: Dask LocalCluster or a plain process pool"),
+    click.option("--threads", type=int, help="Dr.Jit threads per worker (default: cores / workers)"),
+    click.option("--spp", type=int, help="samples per pixel"),
+    click.option("--width", type=int, help="image width [px]"),
+    click.option("--height", type=int, help="image height [px]"),
+    click.option("--seed", type=int, help="global seed (default: the scene's render.seed)"),
+    click.option("--split", "split_text", default="8:1:1", show_default=True, help="train:val:test ratios, by object"),
+]
+
+
+def _with_common(fn):
+    for opt in reversed(_sweep_common):
+        fn = opt(fn)
+    return fn
+
+
+@main.command()
+@_with_common
+@click.option("--views", default="front,back,left,right,top", show_default=True, help="comma-separated views")
+@click.option("--doses", "doses_text", help="comma-separated doses [ml] starting at 0; default: the scene's levels")
+@click.option("--independent-doses", is_flag=True, help="a seed per dose instead of correlated sampling")
+@bad_input_is_exit_2
+def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
+          split_text, views, doses_text, independent_doses) -> None:
+    """Every object x view x dose in the MuS-Polar3D layout, with split lists, manifest and README.
+    Resumable: rerun the same command to finish an interrupted run. Exit 1 if some samples failed."""
+    from .config import load_scene
+    from .sweep.plan import parse_objects, parse_ratios, plan_sweep
+    from .sweep.run import run_plan
+
+    spec = load_scene(scene_path)
+    ovr = _base_overrides(spp, width, height, seed)
+    if doses_text:
+        ovr["medium.dose_levels_ml"] = _parse_doses(doses_text)
+    ratios = parse_ratios(split_text)
+    objects = parse_objects(objects_spec, spec.object.material)
+    view_list = [v.strip() for v in views.split(",") if v.strip()]
+    plan = plan_sweep(scene_path, objects, views=view_list, base_overrides=ovr,
+                      global_seed=seed if seed is not None else spec.render.seed, ratios=ratios,
+                      correlated=not independent_doses)
+    executor = _executor(workers, scheduler, kind, threads)
+    command = _canonical("sweep", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
+                                   ("--views", ",".join(view_list)), ("--doses", doses_text), ("--spp", spp),
+                                   ("--width", width), ("--height", height), ("--seed", seed),
+                                   ("--split", split_text), ("--independent-doses", independent_doses or None),
+                                   ("--out", "DIR")])
+    _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
+
+
+@main.command()
+@_with_common
+@click.option("--count", type=int, required=True, help="number of turbid samples (each with its clean reference)")
+@click.option("--dose-range", "dose_range", default="5,60", show_default=True, help="lo,hi dose [ml], drawn uniformly")
+@bad_input_is_exit_2
+def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
+             split_text, count, dose_range) -> None:
+    """A randomized pretraining set: material within its class ranges, view, object scale and offset,
+    lighting and dose drawn per sample from the seed; same layout, parameters in the sidecars."""
+    from .config import load_scene
+    from .sweep.plan import parse_objects, parse_ratios, plan_pretrain
+    from .sweep.run import run_plan
+
+    spec = load_scene(scene_path)
+    ovr = _base_overrides(spp, width, height, seed)
+    lohi = _parse_doses(dose_range)
+    if len(lohi) != 2:
+        raise SpecError(f"--dose-range = {dose_range!r} must be lo,hi")
+    plan = plan_pretrain(scene_path, parse_objects(objects_spec, spec.object.material), count=count,
+                         base_overrides=ovr, global_seed=seed if seed is not None else spec.render.seed,
+                         dose_range_ml=tuple(lohi), ratios=parse_ratios(split_text))
+    executor = _executor(workers, scheduler, kind, threads)
+    command = _canonical("pretrain", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
+                                      ("--count", count), ("--dose-range", dose_range), ("--spp", spp),
+                                      ("--width", width), ("--height", height), ("--seed", seed),
+                                      ("--split", split_text), ("--out", "DIR")])
+    _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
+
+
 if __name__ == "__main__":
     main()

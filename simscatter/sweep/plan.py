@@ -1,0 +1,317 @@
+"""What a sweep or a pretraining set renders: objects, jobs, seeds and the split by object.
+
+A job is one (object, view): its clean (k = 0) capture and ground truth are rendered once and reused
+for every dose. Jobs are plain, picklable data (they travel to process-pool and Dask workers), and a
+job's identity never depends on which of its samples are already on disk, so any subset regenerates
+the same bytes.
+
+Seeds: ``derive_seed(global, object, view, k)`` = the first word of numpy's ``SeedSequence`` over
+(global seed, the first two 32-bit words of sha256(object name), view index, k), masked to 31 bits.
+Python's ``hash()`` is salted per process and is never used. With correlated sampling (the default)
+every dose of an object-view renders with the k = 0 seed: the same paths are traced through a denser
+medium, so the dose trend is smooth instead of carrying independent noise per dose. The sensor noise
+stays per dose (capture seeds it from (seed, k)).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..capture import object_name
+from ..config import ObjectSpec, SceneSpec, SpecError, load_scene
+from ..materials import load_material
+from ..shapes import BUILTIN_SHAPES, VIEWS
+
+SEED_DERIVATION = ("numpy SeedSequence([global_seed, sha256(object)[0:4] as uint32 LE, sha256(object)[4:8], "
+                   "view index in (front, back, left, right, top), k]).generate_state(1)[0] & 0x7fffffff")
+SPLITS = ("train", "val", "test")
+
+
+def _name_words(name: str) -> list[int]:
+    d = hashlib.sha256(name.encode("utf-8")).digest()
+    return [int.from_bytes(d[0:4], "little"), int.from_bytes(d[4:8], "little")]
+
+
+def derive_seed(global_seed: int, obj: str, view: str, k: int) -> int:
+    """A render seed in [0, 2^31) from (global seed, object name, view, dose index)."""
+    entropy = [int(global_seed)] + _name_words(obj) + [list(VIEWS).index(view), int(k)]
+    return int(np.random.SeedSequence(entropy).generate_state(1, np.uint32)[0] & 0x7FFFFFFF)
+
+
+def rng_for(global_seed: int, *words: str | int) -> np.random.Generator:
+    """An independent numpy generator for a named purpose (split, pretraining sample i, ...)."""
+    entropy = [int(global_seed)]
+    for w in words:
+        entropy += _name_words(w) if isinstance(w, str) else [int(w)]
+    return np.random.default_rng(np.random.SeedSequence(entropy))
+
+
+@dataclass(frozen=True)
+class ObjectEntry:
+    name: str               # dataset object name (CamelCase, no underscores)
+    shape: str              # built-in shape name or absolute mesh path
+    material: str           # preset name or absolute material TOML path
+    split: str = ""         # "" = assigned from the seed and ratios
+
+
+def _material(value: str, folder: Path | None, where: str) -> str:
+    value = value.strip()
+    if not value:
+        raise SpecError(f"{where}: empty material")
+    if value.endswith(".toml"):
+        p = Path(value)
+        if not p.is_absolute() and folder is not None:
+            p = folder / p
+        value = str(p.resolve())
+    load_material(value)  # unknown names / bad files are bad input, before anything renders
+    return value
+
+
+def parse_objects(text: str, default_material: str) -> list[ObjectEntry]:
+    """``--objects``: a folder holding ``objects.csv`` (columns ``file,material[,name][,split]``,
+    files relative to the folder), or a comma list of ``shape[:material[:name]]`` (built-in shapes or
+    mesh paths; material default: the scene's)."""
+    p = Path(text)
+    entries = []
+    if p.is_dir():
+        table = p / "objects.csv"
+        if not table.is_file():
+            raise SpecError(f"--objects {p}: folder has no objects.csv (columns file,material[,name][,split])")
+        with open(table, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+            cols = set(rows[0].keys()) if rows else set()
+        if not rows:
+            raise SpecError(f"{table}: no rows")
+        if not {"file", "material"} <= cols or cols - {"file", "material", "name", "split"}:
+            raise SpecError(f"{table}: columns must be file,material[,name][,split]; got {','.join(sorted(cols))}")
+        for i, row in enumerate(rows, start=2):
+            where = f"{table} line {i}"
+            file = (row.get("file") or "").strip()
+            mesh = Path(file)
+            mesh = mesh if mesh.is_absolute() else p / mesh
+            if not file or not mesh.is_file():
+                raise SpecError(f"{where}: mesh file not found: {mesh}")
+            split = (row.get("split") or "").strip()
+            if split and split not in SPLITS:
+                raise SpecError(f"{where}: split '{split}' must be one of {', '.join(SPLITS)} or empty")
+            entries.append(ObjectEntry(object_name((row.get("name") or "").strip() or mesh.stem),
+                                       str(mesh.resolve()), _material(row["material"], p, where), split))
+    else:
+        for item in (x.strip() for x in text.split(",")):
+            if not item:
+                continue
+            shape, _, rest = item.partition(":")
+            material, _, label = rest.partition(":")
+            if shape not in BUILTIN_SHAPES:
+                mp = Path(shape)
+                if not mp.suffix:
+                    raise SpecError(f"--objects: '{shape}' is neither a built-in shape "
+                                    f"({', '.join(BUILTIN_SHAPES)}) nor a folder or mesh file")
+                if not mp.is_file():
+                    raise SpecError(f"--objects: mesh file not found: {mp}")
+                shape = str(mp.resolve())
+            entries.append(ObjectEntry(object_name(label or Path(shape).stem),
+                                       shape, _material(material or default_material, Path.cwd(), "--objects")))
+    if not entries:
+        raise SpecError("--objects: no objects")
+    seen = {}
+    for e in entries:
+        if e.name in seen:
+            raise SpecError(f"--objects: two objects are named '{e.name}' ({seen[e.name]} and {e.shape}); "
+                            "give them names")
+        seen[e.name] = e.shape
+    return entries
+
+
+def parse_ratios(text: str) -> tuple[float, float, float]:
+    try:
+        r = tuple(float(x) for x in text.replace(":", ",").split(","))
+    except ValueError:
+        r = ()
+    if len(r) != 3 or not all(math.isfinite(x) and x >= 0 for x in r) or sum(r) <= 0:
+        raise SpecError(f"--split = {text!r} must be three ratios train:val:test, e.g. 8:1:1")
+    return r
+
+
+def split_objects(names: list[str], ratios, global_seed: int, fixed: dict[str, str] | None = None) -> dict[str, str]:
+    """{object: train|val|test}: objects with a fixed split keep it; the rest are shuffled with the
+    seed and cut by the ratios (rounded; val and test first, so small sets stay in train)."""
+    fixed = {k: v for k, v in (fixed or {}).items() if v}
+    free = sorted(n for n in set(names) if n not in fixed)
+    order = [free[i] for i in rng_for(global_seed, "split").permutation(len(free))]
+    total = float(sum(ratios))
+    n_val = int(round(len(free) * ratios[1] / total))
+    n_test = min(int(round(len(free) * ratios[2] / total)), len(free) - n_val)
+    out = dict(fixed)
+    for i, n in enumerate(order):
+        out[n] = "val" if i < n_val else "test" if i < n_val + n_test else "train"
+    return out
+
+
+@dataclass(frozen=True)
+class SampleJob:
+    name: str
+    k: int
+    dose_ml: float
+    seed: int
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (object, view): samples[0] is the clean (k = 0) capture, the rest are doses."""
+    key: str                           # <Object>_<view>
+    object: str
+    view: str
+    scene_path: str
+    overrides: tuple                   # sorted (dotted key, value) pairs applied to the scene
+    material: str
+    material_params: tuple = ()        # sorted (key, value): a sampled member of the material class
+    samples: tuple = ()
+    extra: str = "{}"                  # JSON added to every sidecar under "sweep" (provenance)
+
+    def spec(self) -> SceneSpec:
+        return load_scene(self.scene_path).with_overrides(dict(self.overrides))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class Plan:
+    mode: str                          # "sweep" or "pretrain"
+    jobs: list
+    objects: list                      # ObjectEntry (base objects)
+    splits: dict                       # sample object name -> split
+    global_seed: int
+    description: dict = field(default_factory=dict)  # what the dataset README and plan.json say
+
+    def samples(self) -> list[SampleJob]:
+        return [s for j in self.jobs for s in j.samples]
+
+    def fingerprint(self) -> str:
+        """sha256 of everything that decides the output bytes (not the executor or thread count)."""
+        blob = json.dumps({"mode": self.mode, "jobs": [j.to_dict() for j in self.jobs], "splits": self.splits,
+                           "seed": self.global_seed}, sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _doses_ok(doses: list[float]) -> None:
+    if len(doses) < 2 or doses[0] != 0 or any(b <= a for a, b in zip(doses, doses[1:])):
+        raise SpecError(f"doses {doses} must start at 0 (k = 0 is clean water) and increase")
+
+
+def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str], base_overrides: dict,
+               global_seed: int, ratios=(8, 1, 1), correlated: bool = True) -> Plan:
+    """Every object x view x the scene's dose levels (after ``base_overrides``)."""
+    spec = load_scene(scene_path).with_overrides(base_overrides)
+    doses = list(spec.medium.dose_levels_ml)
+    _doses_ok(doses)
+    for v in views:
+        if v not in VIEWS:
+            raise SpecError(f"--views: unknown view '{v}' (views: {', '.join(VIEWS)})")
+    jobs = []
+    for obj in objects:
+        for view in views:
+            ovr = dict(base_overrides, **{"object.shape": obj.shape, "object.material": obj.material})
+            samples = tuple(SampleJob(f"{obj.name}_{view}_{k}", k, float(d),
+                                      derive_seed(global_seed, obj.name, view, 0 if correlated else k))
+                            for k, d in enumerate(doses))
+            extra = {"mode": "sweep", "global_seed": global_seed, "seed_derivation": SEED_DERIVATION,
+                     "correlated_sampling": correlated,
+                     "correlated_sampling_note": (
+                         "every dose of this object-view renders with the same seed (that of k = 0): the "
+                         "same random numbers through a denser medium, so the dose trend is smooth; sensor "
+                         "noise is seeded per dose" if correlated else
+                         "each dose renders with its own derived seed (independent noise per dose)"),
+                     "clean_and_ground_truth": "rendered once per object-view and reused for every dose"}
+            jobs.append(Job(f"{obj.name}_{view}", obj.name, view, str(Path(scene_path).resolve()),
+                            tuple(sorted(ovr.items())), obj.material, (), samples,
+                            json.dumps(extra, sort_keys=True)))
+    splits = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
+    desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "views": views, "doses_ml": doses,
+            "objects": [dataclasses.asdict(o) for o in objects], "ratios": list(ratios),
+            "correlated_sampling": correlated}
+    return Plan("sweep", jobs, objects, splits, global_seed, desc)
+
+
+#: Pretraining ranges. Multipliers scale the scene's own value; offsets are added to it [m].
+PRETRAIN_RANGES = {
+    "size_scale": (0.8, 1.2),
+    "offset_m": (-0.02, 0.02),
+    "radiance_scale": (0.6, 1.6),
+    "ceiling_radiance_scale": (0.5, 1.5),
+    "ceiling_height_m": (0.4, 0.9),
+}
+
+
+def draw_pretrain(rng: np.random.Generator, spec: SceneSpec, material, dose_range_ml) -> tuple[dict, dict, str, float]:
+    """One pretraining sample's parameters from ``rng``: (scene overrides, material parameters,
+    view, dose_ml). The one place to add a parameter: draw new ones AFTER the existing draws, so
+    the values already drawn for a seed stay the same."""
+    r = PRETRAIN_RANGES
+    mat = material.sample(rng)
+    params = {k: getattr(mat, k) for k in sorted(material.ranges)}
+    view = list(VIEWS)[int(rng.integers(len(VIEWS)))]
+    dose = float(rng.uniform(*dose_range_ml))
+    ovr = {
+        "object.size_m": float(spec.object.size_m * rng.uniform(*r["size_scale"])),
+        "object.offset_m": [float(spec.object.offset_m[i] + rng.uniform(*r["offset_m"])) for i in range(3)],
+        "lighting.radiance": float(spec.lighting.radiance * rng.uniform(*r["radiance_scale"])),
+        "lighting.ceiling_radiance": float(spec.lighting.ceiling_radiance * rng.uniform(*r["ceiling_radiance_scale"])),
+        "lighting.ceiling_height_m": float(rng.uniform(*r["ceiling_height_m"])),
+    }
+    # Procedural texture level (object.texture: none/dull/balanced/rich), drawn last, once the scene
+    # has the key; until then nothing is drawn and earlier seeds keep their values.
+    texture = next((f for f in dataclasses.fields(ObjectSpec) if f.name == "texture"), None)
+    if texture is not None and texture.metadata.get("choices"):
+        levels = list(texture.metadata["choices"])
+        ovr["object.texture"] = levels[int(rng.integers(len(levels)))]
+    return ovr, params, view, dose
+
+
+def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, base_overrides: dict,
+                  global_seed: int, dose_range_ml=(5.0, 60.0), ratios=(8, 1, 1)) -> Plan:
+    """``count`` randomized samples (each with its clean reference), objects taken in turn; sample i's
+    parameters come from its own generator (seed, "pretrain", i), so any subset regenerates alike."""
+    if count < 1:
+        raise SpecError(f"--count = {count} must be >= 1")
+    lo, hi = dose_range_ml
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+        raise SpecError(f"--dose-range = {lo:g},{hi:g} must be 0 < lo <= hi")
+    spec = load_scene(scene_path).with_overrides(base_overrides)
+    width = max(5, len(str(count - 1)))
+    jobs, splits_of = [], {}
+    base_split = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
+    for i in range(count):
+        obj = objects[i % len(objects)]
+        rng = rng_for(global_seed, "pretrain", i)
+        mspec = load_material(obj.material)
+        ovr, params, view, dose = draw_pretrain(rng, spec, mspec, dose_range_ml)
+        name = object_name(f"{obj.name}{i:0{width}d}")
+        seed = derive_seed(global_seed, name, view, 0)
+        ovr_all = dict(base_overrides, **{"object.shape": obj.shape, "object.material": obj.material,
+                                          "medium.dose_levels_ml": [0.0, dose]}, **ovr)
+        samples = (SampleJob(f"{name}_{view}_0", 0, 0.0, seed), SampleJob(f"{name}_{view}_1", 1, dose, seed))
+        extra = {"mode": "pretrain", "index": i, "base_object": obj.name, "global_seed": global_seed,
+                 "seed_derivation": SEED_DERIVATION.replace("[global_seed,", "[global_seed, (this sample's name),"),
+                 "parameters_rng": "numpy default_rng(SeedSequence([global_seed, sha256('pretrain') words, i]))",
+                 "sampled": {"view": view, "dose_ml": dose, "scene_overrides": ovr, "material": params},
+                 "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()} | {"dose_ml": [lo, hi]},
+                 "correlated_sampling": True,
+                 "clean_and_ground_truth": "the k = 0 capture, rendered once with the same seed and reused"}
+        jobs.append(Job(f"{name}_{view}", name, view, str(Path(scene_path).resolve()),
+                        tuple(sorted(ovr_all.items())), obj.material, tuple(sorted(params.items())),
+                        samples, json.dumps(extra, sort_keys=True)))
+        splits_of[name] = base_split[obj.name]
+    desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "count": count,
+            "dose_range_ml": [lo, hi], "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()},
+            "objects": [dataclasses.asdict(o) for o in objects], "ratios": list(ratios),
+            "split_by": "base object"}
+    return Plan("pretrain", jobs, objects, splits_of, global_seed, desc)

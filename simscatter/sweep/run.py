@@ -1,0 +1,110 @@
+"""Run a plan into an output folder: lock, resume, execute, then the dataset-level files.
+
+Resume = skip the samples whose journal record is ok and whose files still hash as recorded; a job
+(object, view) with any sample left is run again for those samples only (its clean capture is
+rendered again in memory when needed, with the same seed, hence the same bytes).
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..writers.mus_polar3d import check_writable
+from . import layout
+from .plan import Plan
+from .state import Journal, Lock, check_plan, remove_leftovers, verified
+
+
+class Progress:
+    """A bar with ETA on a terminal (one line, redrawn), plain lines otherwise (at most every
+    ``every_s`` seconds, and at the end)."""
+
+    def __init__(self, total: int, done: int, stream=None, every_s: float = 10.0):
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.total, self.done, self.start_done = total, done, done
+        self.failed = 0
+        self.t0 = self.last = time.monotonic()
+        self.every_s = every_s
+
+    def _eta(self) -> str:
+        new = self.done - self.start_done
+        if new <= 0:
+            return "--"
+        s = (time.monotonic() - self.t0) / new * (self.total - self.done)
+        return f"{int(s // 3600)}:{int(s % 3600 // 60):02d}:{int(s % 60):02d}"
+
+    def update(self, rec: dict) -> None:
+        self.done += 1
+        self.failed += rec.get("status") != "ok"
+        now = time.monotonic()
+        if self.tty:
+            w = 30
+            fill = int(w * self.done / max(self.total, 1))
+            self.stream.write(f"\r[{'#' * fill}{'.' * (w - fill)}] {self.done}/{self.total} samples, "
+                              f"{self.failed} failed, ETA {self._eta()} ")
+            if self.done == self.total:
+                self.stream.write("\n")
+            self.stream.flush()
+        elif now - self.last >= self.every_s or self.done == self.total:
+            self.last = now
+            self.stream.write(f"simscatter: {self.done}/{self.total} samples ({self.failed} failed), "
+                              f"elapsed {now - self.t0:.0f} s, ETA {self._eta()}, last {rec['name']}\n")
+            self.stream.flush()
+
+
+@dataclass
+class Summary:
+    total: int
+    ok: int
+    failed: int
+    resumed: int          # samples found finished and verified
+    attempted: int        # samples rendered (or failed) by this run
+    seconds: float
+    counts: dict
+
+
+def _base_object(job) -> str:
+    return json.loads(job.extra).get("base_object", job.object)
+
+
+def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progress: bool = True,
+             stream=None) -> Summary:
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    check_writable(out)
+    with Lock(out):
+        check_plan(out, plan.fingerprint(), {"mode": plan.mode, "seed": plan.global_seed,
+                                             "samples": len(plan.samples())})
+        remove_leftovers(out)
+        journal = Journal(out)
+        previous = journal.read()
+        records = {s.name: previous[s.name] for s in plan.samples() if verified(out, previous.get(s.name))}
+        resumed = len(records)
+        tasks = []
+        for job in sorted(plan.jobs, key=lambda j: j.key):
+            skip = frozenset(s.name for s in job.samples if s.name in records)
+            if len(skip) < len(job.samples):
+                tasks.append((job, skip))
+        bar = Progress(len(plan.samples()), resumed, stream) if progress else None
+
+        def on_records(recs):
+            for rec in recs:
+                journal.append(rec)  # after the sample's files are in place (the worker wrote them)
+                records[rec["name"]] = rec
+                if bar:
+                    bar.update(rec)
+
+        if tasks:
+            executor.run(tasks, out, on_records)
+        ok = {n for n, r in records.items() if r.get("status") == "ok"}
+        ok_objects = {_base_object(j) for j in plan.jobs if any(s.name in ok for s in j.samples)}
+        layout.write_meshes(out, plan, {o.name for o in plan.objects} - ok_objects)
+        counts = layout.write_split_lists(out, plan, ok)
+        layout.write_manifest(out, plan, records)
+        layout.write_readme(out, plan, records, counts, command)
+    n = len(plan.samples())
+    return Summary(n, len(ok), n - len(ok), resumed, len(records) - resumed, time.perf_counter() - t0, counts)

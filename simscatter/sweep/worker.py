@@ -1,0 +1,113 @@
+"""Run one job (object, view) on whatever process holds it: clean capture and ground truth once,
+then every dose, each sample written atomically (``write_sample``) before its record is returned."""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+
+from .plan import Job
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def digest_files(out: Path, paths) -> dict:
+    """{path relative to ``out``: sha256} for the files (folders expanded, sorted)."""
+    files = []
+    for p in paths:
+        p = Path(p)
+        files += sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
+    return {q.relative_to(out).as_posix(): file_sha256(q) for q in sorted(files)}
+
+
+def set_threads(threads: int | None) -> None:
+    """Dr.Jit's thread pool size in this process (None: leave Dr.Jit's default, all cores)."""
+    if threads:
+        from ..render import variant
+        variant.setup()
+        import drjit
+        if drjit.thread_count() != threads:
+            drjit.set_thread_count(int(threads))
+
+
+def _record(s, status: str, seconds: float, files=None, error: str = "") -> dict:
+    return {"name": s.name, "status": status, "files": files or {}, "seconds": round(seconds, 3),
+            "error": error, "pid": os.getpid(), "host": os.uname().nodename}
+
+
+def _error(exc: BaseException) -> str:
+    msg = f"{type(exc).__name__}: {exc}".replace("\n", " ").strip()
+    return msg[:500]
+
+
+def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_sample=None) -> list[dict]:
+    """Render ``job``'s samples not in ``skip`` into ``out_dir``; returns one record per sample
+    (``on_sample(record)`` is called as each lands). Errors are records, never exceptions: a broken
+    mesh fails this job's samples, not the sweep."""
+    import numpy as np
+
+    from ..capture import capture
+    from ..materials import load_material
+    from ..writers.mus_polar3d import write_sample
+
+    out = Path(out_dir)
+    skip = set(skip)
+    todo = [s for s in job.samples if s.name not in skip]
+    records = []
+
+    def emit(rec):
+        records.append(rec)
+        if on_sample is not None:
+            on_sample(rec)
+
+    if not todo:
+        return records
+    t0 = time.perf_counter()
+    try:
+        set_threads(threads)
+        spec = job.spec()
+        mat = load_material(job.material)
+        if job.material_params:
+            mat = dataclasses.replace(mat, **dict(job.material_params))
+        extra = json.loads(job.extra)
+        clean_s = job.samples[0]
+        ref, _ = capture(spec, mat, job.view, 0.0, k=0, seed=clean_s.seed, label=job.object)
+        if ref.name != clean_s.name:
+            raise RuntimeError(f"capture named the sample {ref.name}, the plan says {clean_s.name}")
+    except Exception as exc:  # the whole job fails: no clean reference, no ground truth
+        err = _error(exc)
+        for s in todo:
+            emit(_record(s, "failed", time.perf_counter() - t0, error=err))
+        return records
+    ref.metadata["sweep"] = dict(extra, seed=clean_s.seed)
+    if clean_s.name not in skip:
+        try:
+            files = digest_files(out, write_sample(out, ref))
+            emit(_record(clean_s, "ok", time.perf_counter() - t0, files))
+        except Exception as exc:
+            emit(_record(clean_s, "failed", time.perf_counter() - t0, error=_error(exc)))
+    for s in job.samples[1:]:
+        if s.name in skip:
+            continue
+        t1 = time.perf_counter()
+        try:
+            cap, _ = capture(spec, mat, job.view, s.dose_ml, k=s.k, seed=s.seed, label=job.object, reference=ref)
+            if cap.name != s.name:
+                raise RuntimeError(f"capture named the sample {cap.name}, the plan says {s.name}")
+            cap.metadata["sweep"] = dict(extra, seed=s.seed)
+            if not all(np.isfinite(a).all() for a in (cap.images, cap.clean_images)):
+                raise ValueError("non-finite image values")
+            files = digest_files(out, write_sample(out, cap))
+            emit(_record(s, "ok", time.perf_counter() - t1, files))
+        except Exception as exc:
+            emit(_record(s, "failed", time.perf_counter() - t1, error=_error(exc)))
+    return records
