@@ -300,7 +300,7 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
                                           "medium.dose_levels_ml": [0.0, dose]}, **ovr)
         samples = (SampleJob(f"{name}_{view}_0", 0, 0.0, seed), SampleJob(f"{name}_{view}_1", 1, dose, seed))
         extra = {"mode": "pretrain", "index": i, "base_object": obj.name, "global_seed": global_seed,
-                 "seed_derivation": SEED_DERIVATION.replace("[global_seed,", "[global_seed, (this sample's name),"),
+                 "seed_derivation": f"{SEED_DERIVATION}; object = this sample's name ({name}), k = 0 for both captures",
                  "parameters_rng": "numpy default_rng(SeedSequence([global_seed, sha256('pretrain') words, i]))",
                  "sampled": {"view": view, "dose_ml": dose, "scene_overrides": ovr, "material": params},
                  "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()} | {"dose_ml": [lo, hi]},

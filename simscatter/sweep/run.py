@@ -100,6 +100,7 @@ def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progr
 
         if tasks:
             executor.run(tasks, out, on_records)
+            remove_leftovers(out)  # staging folders of workers that died mid-sample (their jobs were redone)
         ok = {n for n, r in records.items() if r.get("status") == "ok"}
         ok_objects = {_base_object(j) for j in plan.jobs if any(s.name in ok for s in j.samples)}
         layout.write_meshes(out, plan, {o.name for o in plan.objects} - ok_objects)
