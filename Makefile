@@ -24,6 +24,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench
+	$(BIN)/python -m simscatter.bench --sweep
 
 clean:
 	rm -rf $(VENV) demo-out build *.egg-info

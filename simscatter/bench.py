@@ -135,6 +135,98 @@ def _veiling_dop(spec, material, dose_ml, seed) -> float:
     return float(np.hypot(s[1], s[2]) / max(s[0], 1e-12)), float(0.5 * np.degrees(np.arctan2(s[2], s[1])))
 
 
+def _sweep_run(spec_path, overrides, executor, out, objects="sphere,vase", views=("front", "left")):
+    from .sweep.plan import parse_objects, plan_sweep
+    from .sweep.run import run_plan
+    plan = plan_sweep(str(spec_path), parse_objects(objects, "resin"), views=list(views), base_overrides=overrides,
+                      global_seed=1)
+    t0 = time.perf_counter()
+    s = run_plan(plan, out, executor, progress=False)
+    assert s.failed == 0, s
+    return time.perf_counter() - t0, s.total
+
+
+def _reuse(spec, material, doses, seed) -> tuple[float, float]:
+    """Seconds for one object-view's doses: every capture with its own clean render and ground truth
+    (what `simscatter render` per dose does) vs the clean capture once, reused (what a sweep does)."""
+    t0 = time.perf_counter()
+    capture(spec, material, "front", 0.0, k=0, seed=seed)
+    for k, d in enumerate(doses[1:], start=1):
+        capture(spec, material, "front", d, k=k, seed=seed)
+    t1 = time.perf_counter()
+    ref, _ = capture(spec, material, "front", 0.0, k=0, seed=seed)
+    for k, d in enumerate(doses[1:], start=1):
+        capture(spec, material, "front", d, k=k, seed=seed, reference=ref)
+    return t1 - t0, time.perf_counter() - t1
+
+
+def _sweep_bench(args) -> None:
+    """Sweep throughput: captures per hour (quick quality measured; the default quality extrapolated
+    from the measured bench size by pixels x spp), the saving from reusing the clean capture and the
+    ground truth across doses, 1 vs 2 workers, and the full twin's time on this machine."""
+    from .sweep import executors
+    info = _variant.setup()
+    scene = data_dir("scenes") / "mus_polar3d.toml"
+    base = load_scene(scene)
+    doses = list(base.medium.dose_levels_ml)
+    spec = base.with_overrides({"render.width_px": args.width, "render.height_px": args.height,
+                                "render.spp": args.spp})
+    material = load_material(spec.object.material)
+    _reuse(spec, material, doses[:2], 5)  # warm-up: kernels compiled, Mie tables cached
+    naive, reused = _reuse(spec, material, doses, 5)
+    n = len(doses)
+    print(f"## Sweep benchmark ({info.variant}, {executors.cores()} cores)\n")
+    print(f"### Reusing the clean capture and ground truth ({args.width}x{args.height}, {args.spp} spp, "
+          f"one object-view, {n} doses)\n")
+    print("| | seconds | per sample |\n|---|---|---|")
+    print(f"| each dose renders its own clean reference and ground truth | {naive:.2f} | {naive / n:.2f} |")
+    print(f"| clean + ground truth once, reused (sweep) | {reused:.2f} | {reused / n:.2f} |")
+    print(f"\nsaving: **{1 - reused / naive:.0%}** of the object-view's time\n")
+    qw, qh, qspp = args.quick_width, args.quick_height, args.quick_spp
+    quick = {"render.width_px": qw, "render.height_px": qh, "render.spp": qspp,
+             "medium.dose_levels_ml": doses[:3]}
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        _sweep_run(scene, quick, executors.InProcess(), f"{tmp}/warm", "sphere", ("front",))
+        for label, ex in (("1 worker, in-process, all cores to Dr.Jit", executors.InProcess()),
+                          ("2 workers, process pool, cores/2 Dr.Jit threads each", executors.ProcessPool(2)),
+                          ("2 workers, Dask LocalCluster, cores/2 threads each", executors.DaskExecutor(2))):
+            try:
+                sec, count = _sweep_run(scene, quick, ex, f"{tmp}/{len(rows)}")
+            except Exception as exc:  # Dask not installed
+                rows.append((label, None, str(exc)))
+                continue
+            rows.append((label, sec, count))
+    print(f"### Workers (quick quality {qw}x{qh}, {qspp} spp; 2 objects x 2 views x {len(quick['medium.dose_levels_ml'])} "
+          "doses; wall time including worker start-up and kernel compilation in each worker)\n")
+    print("| executor | seconds | samples | captures / hour |\n|---|---|---|---|")
+    for label, sec, count in rows:
+        if sec is None:
+            print(f"| {label} | - | - | {count} |")
+        else:
+            print(f"| {label} | {sec:.1f} | {count} | {3600 * count / sec:.0f} |")
+    # per-sample time = fixed + per-(pixel x spp) cost, from the sweep path at two sizes (warm process)
+    qspec = base.with_overrides({"render.width_px": qw, "render.height_px": qh, "render.spp": qspp})
+    _reuse(qspec, material, doses[:2], 5)
+    q_reused = _reuse(qspec, material, doses, 5)[1] / n
+    per_sample = reused / n
+    x1, x2 = qw * qh * qspp, args.width * args.height * args.spp
+    slope = max((per_sample - q_reused) / max(x2 - x1, 1), 0.0)
+    fixed = max(per_sample - slope * x2, 0.0)
+    full_px = base.width_px * base.height_px * base.render.spp
+    default_s = fixed + slope * full_px
+    samples = 121 * 7
+    print(f"\n### Default quality ({base.width_px}x{base.height_px}, {base.render.spp} spp), extrapolated\n")
+    print(f"per sample on the sweep path (warm process, 7 doses): {q_reused:.3f} s at {qw}x{qh}, {qspp} spp "
+          f"(**{3600 / q_reused:.0f} captures per hour**, quick quality) and {per_sample:.3f} s at "
+          f"{args.width}x{args.height}, {args.spp} spp; a line through both (fixed {fixed:.3f} s + "
+          f"{slope * 1e6:.3f} s per million pixel-samples) gives **{default_s:.0f} s per sample, "
+          f"{3600 / default_s:.2f} captures per hour** at the default quality on this machine.\n")
+    print(f"Full twin (121 object-views x 7 doses = {samples} samples): **{samples * default_s / 3600:.0f} h "
+          f"({samples * default_s / 86400:.1f} days)** at the default quality on this machine; "
+          f"{samples * q_reused / 3600:.2f} h at the quick quality ({qw}x{qh}, {qspp} spp).\n")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=256)
@@ -142,7 +234,14 @@ def main(argv=None) -> None:
     ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("--dose-ml", type=float, default=30.0)
     ap.add_argument("--phase-child", choices=("hg", "mie"), help=argparse.SUPPRESS)
+    ap.add_argument("--sweep", action="store_true", help="the sweep benchmark instead (reuse, workers, full twin)")
+    ap.add_argument("--quick-width", type=int, default=64)
+    ap.add_argument("--quick-height", type=int, default=54)
+    ap.add_argument("--quick-spp", type=int, default=16)
     args = ap.parse_args(argv)
+    if args.sweep:
+        _sweep_bench(args)
+        return
     info = _variant.setup()
     spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides(
         {"render.width_px": args.width, "render.height_px": args.height, "render.spp": args.spp})
