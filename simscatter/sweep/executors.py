@@ -50,6 +50,10 @@ class InProcess:
             self.fn(job, str(out), skip, self.threads, on_sample=lambda r: on_records([r]))
 
 
+#: thread-pool sizes of the numeric libraries; Dask's nanny sets the first three to 1 in its workers
+_THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
 def _init_worker(threads: int) -> None:
     from .worker import set_threads
     set_threads(threads)
@@ -65,6 +69,19 @@ class ProcessPool:
         self.threads = threads or threads_per_worker(workers)
 
     def run(self, tasks, out, on_records):
+        # numpy/numba thread pools in the workers (the Mie tables) too: set before the children start
+        saved = {k: os.environ.get(k) for k in _THREAD_ENV}
+        os.environ.update({k: str(self.threads) for k in _THREAD_ENV})
+        try:
+            self._run(tasks, out, on_records)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+
+    def _run(self, tasks, out, on_records):
         import multiprocessing
         pending = list(tasks)
         for attempt in range(RETRIES + 1):
