@@ -128,7 +128,7 @@ class DaskExecutor:
             client = Client(self.scheduler, timeout="30s")
         else:
             cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None)
+                                   host="127.0.0.1", dashboard_address=":0")
             client = Client(cluster)
         try:
             futs = {}
