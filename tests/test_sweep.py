@@ -105,6 +105,22 @@ def test_pretrain_subset_regenerates_the_same_jobs():
     ex = [json.loads(j.extra)["sampled"] for j in a.jobs]
     assert len({e["dose_ml"] for e in ex}) == 3 and all(5 <= e["dose_ml"] <= 60 for e in ex)
     assert dict(a.jobs[1].material_params).keys() == {"diffuse_albedo", "ior", "roughness", "specular_weight"}
+    many = P.plan_pretrain(str(QUICK), objs, count=200, base_overrides={}, global_seed=2)
+    levels = [json.loads(j.extra)["sampled"]["scene_overrides"]["object.texture"] for j in many.jobs]
+    share = {lv: levels.count(lv) / len(levels) for lv in P.PRETRAIN_TEXTURE_LEVELS}
+    for lv, p in P.PRETRAIN_TEXTURE_LEVELS.items():  # the real dataset's shares, within 3.5 sigma
+        assert abs(share[lv] - p) < 3.5 * (p * (1 - p) / len(levels)) ** 0.5, share
+    seeds = {json.loads(j.extra)["sampled"]["scene_overrides"]["object.texture_seed"] for j in many.jobs}
+    assert len(seeds) == 200  # every pretraining object gets its own pattern
+
+
+def test_sweep_gives_each_object_one_texture_pattern():
+    objs = P.parse_objects("sphere,torus", "resin")
+    plan = P.plan_sweep(str(QUICK), objs, views=["front", "left"], base_overrides={}, global_seed=5)
+    seed_of = {}
+    for j in plan.jobs:
+        seed_of.setdefault(j.object, set()).add(dict(j.overrides)["object.texture_seed"])
+    assert all(len(v) == 1 for v in seed_of.values()) and len(set.union(*seed_of.values())) == 2
 
 
 # ---- reuse of the clean capture ----------------------------------------------------------------
@@ -276,6 +292,7 @@ def test_pretrain_records_the_sampled_parameters(tmp_path, variant):
     assert side["material"]["roughness"] == pytest.approx(sampled["material"]["roughness"])
     assert side["scene"]["object"]["size_m"] == pytest.approx(sampled["scene_overrides"]["object.size_m"])
     assert side["view"] == sampled["view"]
+    assert side["texture"]["level"] == sampled["scene_overrides"]["object.texture"] in P.PRETRAIN_TEXTURE_LEVELS
 
 
 # ---- parallel ------------------------------------------------------------------------------------

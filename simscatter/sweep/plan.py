@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..capture import object_name
-from ..config import ObjectSpec, SceneSpec, SpecError, load_scene
+from ..config import SceneSpec, SpecError, load_scene
 from ..materials import load_material
 from ..shapes import BUILTIN_SHAPES, VIEWS
 
@@ -219,7 +219,9 @@ def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str],
     jobs = []
     for obj in objects:
         for view in views:
-            ovr = dict(base_overrides, **{"object.shape": obj.shape, "object.material": obj.material})
+            ovr = dict(base_overrides, **{"object.shape": obj.shape, "object.material": obj.material,
+                                          # a procedural texture is the object's: one pattern for all its views
+                                          "object.texture_seed": int(rng_for(global_seed, "texture", obj.name).integers(0, 2**31 - 1))})
             samples = tuple(SampleJob(f"{obj.name}_{view}_{k}", k, float(d),
                                       derive_seed(global_seed, obj.name, view, 0 if correlated else k))
                             for k, d in enumerate(doses))
@@ -250,6 +252,9 @@ PRETRAIN_RANGES = {
     "ceiling_height_m": (0.4, 0.9),
 }
 
+#: texture classes and their shares of the real dataset (the paper's data analysis: 46/32/22 %)
+PRETRAIN_TEXTURE_LEVELS = {"dull": 0.46, "balanced": 0.32, "rich": 0.22}
+
 
 def draw_pretrain(rng: np.random.Generator, spec: SceneSpec, material, dose_range_ml) -> tuple[dict, dict, str, float]:
     """One pretraining sample's parameters from ``rng``: (scene overrides, material parameters,
@@ -267,12 +272,10 @@ def draw_pretrain(rng: np.random.Generator, spec: SceneSpec, material, dose_rang
         "lighting.ceiling_radiance": float(spec.lighting.ceiling_radiance * rng.uniform(*r["ceiling_radiance_scale"])),
         "lighting.ceiling_height_m": float(rng.uniform(*r["ceiling_height_m"])),
     }
-    # Procedural texture level (object.texture: none/dull/balanced/rich), drawn last, once the scene
-    # has the key; until then nothing is drawn and earlier seeds keep their values.
-    texture = next((f for f in dataclasses.fields(ObjectSpec) if f.name == "texture"), None)
-    if texture is not None and texture.metadata.get("choices"):
-        levels = list(texture.metadata["choices"])
-        ovr["object.texture"] = levels[int(rng.integers(len(levels)))]
+    # procedural texture: one of the paper's three classes, in the real dataset's proportions
+    levels, weights = zip(*PRETRAIN_TEXTURE_LEVELS.items())
+    ovr["object.texture"] = levels[int(rng.choice(len(levels), p=np.asarray(weights) / sum(weights)))]
+    ovr["object.texture_seed"] = int(rng.integers(0, 2**31 - 1))
     return ovr, params, view, dose
 
 
