@@ -328,3 +328,21 @@ def test_truth_file_round_trip_is_deterministic(tmp_path):
         write_truth(tmp_path, "X_front_2", bad)
     assert not (tmp_path / "MuS-Polar3D_Truth" / "X_front_2.npz").exists()
     assert json.dumps(sorted(p.name for p in (tmp_path / "MuS-Polar3D_Truth").iterdir())) == '["X_front_1.npz"]'
+    assert back.t_object is None  # written without it: the oracle falls back to the direct t
+    full = TruthMaps(maps.t, maps.t_clean, maps.B, maps.mask, t_object=np.full((5, 6), 0.5, np.float32))
+    np.testing.assert_array_equal(read_truth(write_truth(tmp_path, "X_front_3", full)).t_object, full.t_object)
+
+
+def test_oracle_inverts_the_image_model_with_the_object_transmission():
+    from simscatter.descatter.truth import oracle_restore
+    rng = np.random.default_rng(4)
+    J = rng.uniform(0.2, 0.6, (5, 6, 4))
+    B = rng.uniform(0.0, 0.2, (5, 6, 4))
+    t_obj = rng.uniform(0.4, 0.9, (5, 6))
+    mask = np.ones((5, 6), bool)
+    maps = TruthMaps(t=(0.7 * t_obj).astype(np.float32), t_clean=np.ones((5, 6), np.float32),
+                     B=B.astype(np.float32), mask=mask, t_object=t_obj.astype(np.float32))
+    I = J * t_obj[..., None] + B
+    np.testing.assert_allclose(oracle_restore(I, maps, mask), J, atol=1e-6)
+    direct = TruthMaps(maps.t, maps.t_clean, maps.B, mask)  # dividing by the direct t over-brightens
+    assert np.all(oracle_restore(I, direct, mask) > J)

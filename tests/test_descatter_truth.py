@@ -37,5 +37,9 @@ def test_backscatter_truth_matches_the_sample_off_the_object(variant, quick_spec
     # t: 0 < t < t_clean <= 1 on the mask (60 ml over ~10 cm of water), 1 off it
     assert np.all((tr.t[mask] > 0.05) & (tr.t[mask] < tr.t_clean[mask])) and np.all(tr.t_clean <= 1)
     np.testing.assert_array_equal(tr.t[off], 1.0)
+    # the object's light arrives direct and scattered forward: more than the direct part, and,
+    # relative to clean water, at most 1 (up to Monte Carlo noise)
+    assert np.all(tr.t_object[off] == 1.0)
+    assert np.median(tr.t_object[mask] / tr.t[mask]) > 1.1 and np.median(tr.t_object[mask]) < 1.0
     L = sample.ground_truth.water_path_m[mask]
     assert L.min() > 0.05

@@ -99,7 +99,7 @@ def load_sample(path: Path) -> Sample:
 
 
 def make_truth(dataset_dir: str | Path, paths: list[Path], log=print) -> list[Path]:
-    """Compute the missing truth files from the sidecars (one render each)."""
+    """Compute the missing truth files from the sidecars (three renders each: truth.compute_truth)."""
     written = []
     for p in paths:
         tp = truth_path(dataset_dir, p.stem)

@@ -22,10 +22,10 @@ Built-ins (``BUILTINS``):
   2005: B_inf and the backscatter's DoP p_scat and AoP from object-free pixels
   (:func:`schechner_karpel_estimate`), then B = (I_par - I_perp) / p_scat, t = 1 - B / B_inf,
   J = (I - B) / t (:func:`schechner_karpel`).
-- ``oracle``: the simulator's truth, J = (I - B) t_clean / t inside the mask (``truth.py``): the
-  exact inverse of I = J t + B with the true B and the true direct transmission t. Forward-scattered
-  object light makes I - B > J t in the emulsion, so it over-brightens the object at high doses
-  (BENCHMARKS.md, "Descattering evaluation"): a bound on backscatter removal, not on PSNR.
+- ``oracle``: the simulator's truth, J = (I - B) / t_object inside the mask (``truth.py``): the true
+  backscatter B removed and the true transmission of the object's light undone, forward scattering
+  included (with the direct transmission t alone, I - B > J t in this forward-scattering emulsion and
+  the object comes out 1.2-1.5x too bright). It cannot undo the dimmer light reaching the object.
 
 A user's method: ``package.module:function`` (imported; the function takes ``images`` or
 ``(images, meta)``), or a shell command holding ``{input}`` and ``{output}`` (and optionally
@@ -193,7 +193,7 @@ def multiscale_retinex(images: np.ndarray, sigmas_px=RETINEX_SIGMAS_PX, referenc
 
 
 def oracle(images: np.ndarray, meta: dict) -> np.ndarray:
-    """J = (I - B) t_clean / t inside the mask from the simulator's truth maps, clipped to [0, 1];
+    """J = (I - B) / t_object inside the mask from the simulator's truth maps, clipped to [0, 1];
     the input unchanged off the mask (the truth defines B only in front of the object)."""
     tr = meta.get("truth")
     if tr is None:

@@ -16,6 +16,12 @@ Image model (Schechner & Karpel 2005): I_t = J_t t + B_t per polarizer angle t.
   the backdrop give, which the sample's images also hold, less the object's light scattered in
   the water (tests/test_descatter_truth.py measures how close). Clean water's own backscatter is
   taken as 0 (pure water's scattering is ~1e-3 /m).
+- ``t_object`` (H, W): the transmission of the object's own light to the camera *with* what the
+  medium scatters forward into the same pixel, relative to clean water: E_turbid / E_clean, two
+  renders of the scene with the lights off and the object a uniform Lambertian emitter (black BSDF).
+  The emulsion scatters mostly forward (g ~ 0.7), so I - B is J t_object, well above J t (1.2x at
+  30 ml, 1.5x at 60 ml in the default rig): the oracle divides by t_object. What it cannot undo is
+  the dimmer light *reaching* the object through the emulsion.
 
 Stored per sample as ``MuS-Polar3D_Truth/<name>.npz`` (t, t_clean, B, mask: float32/bool), next to
 the dataset's folders so the authors' loaders never see it; written atomically and byte-identically
@@ -42,6 +48,7 @@ class TruthMaps:
     t_clean: np.ndarray   # (H, W) float32 the same in clean water
     B: np.ndarray         # (H, W, 4) float32 backscatter per polarizer angle (image units)
     mask: np.ndarray      # (H, W) bool, where t and B describe the object's line of sight
+    t_object: np.ndarray | None = None  # (H, W) float32 direct + forward-scattered, relative to clean water
 
 
 def response_weighted_transmission(wavelength_nm, sigma_t_per_m, path_m, response_wl_nm, response) -> np.ndarray:
@@ -62,7 +69,8 @@ def absorber(material):
 
 def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: int, gain: float) -> TruthMaps:
     """t and B of the sample ``capture(spec, material, view, dose_ml, seed=seed, spp=spp)`` whose
-    images used ``gain`` (the sidecar's ``sensor.gain_per_radiance``). One extra render (B)."""
+    images used ``gain`` (the sidecar's ``sensor.gain_per_radiance``). Three renders: B, and the
+    emitting object in turbid and clean water for ``t_object``."""
     from ..capture import develop
     from ..medium import coefficients
     from ..render import sensor as _sensor
@@ -86,13 +94,26 @@ def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: 
     del scene
     quiet = spec.with_overrides({"camera.noise": "off"})
     b, _ = develop(quiet, stokes, gain, None)
+    dark = render_spec.with_overrides({"lighting.radiance": 0.0, "lighting.ceiling_radiance": 0.0})
+    glow = {"type": "area", "radiance": {"type": "spectrum", "value": 1.0}}
+    emitted = []
+    for coeffs in (turbid, clean):
+        sc = load_scene(dark, absorber(material), coeffs, world, spp=spp, object_emitter=glow)
+        s0 = render_stokes(sc, seed, int(sc.sensors()[0].sampler().sample_count()))[..., 0]
+        del sc
+        if spec.camera.mosaic != "off":  # back to the output images' size: mean of each 2x2 block
+            s0 = s0.reshape(s0.shape[0] // 2, 2, s0.shape[1] // 2, 2).mean(axis=(1, 3))
+        emitted.append(s0)
+    e_turbid, e_clean = emitted
+    ok = gt.mask & (e_clean > 0)
+    t_object = np.where(ok, e_turbid / np.where(ok, e_clean, 1.0), 1.0)
     base_dir = Path(spec.source).parent if spec.source else None
     rwl, r = _sensor.load_response(spec.camera.spectral_response, base_dir)
     L = np.where(gt.mask, gt.water_path_m, 0.0)
     t = response_weighted_transmission(turbid.wavelength_nm, turbid.sigma_t_per_m, L, rwl, r)
     t0 = response_weighted_transmission(clean.wavelength_nm, clean.sigma_t_per_m, L, rwl, r)
     return TruthMaps(t=t.astype(np.float32), t_clean=t0.astype(np.float32), B=b.astype(np.float32),
-                     mask=gt.mask.astype(bool))
+                     mask=gt.mask.astype(bool), t_object=t_object.astype(np.float32))
 
 
 def material_from_dict(d: dict):
@@ -121,6 +142,8 @@ def truth_bytes(maps: TruthMaps) -> bytes:
     """The .npz as bytes: an uncompressed zip of .npy arrays with fixed timestamps (np.load reads it)."""
     arrays = {"t": maps.t.astype(np.float32), "t_clean": maps.t_clean.astype(np.float32),
               "B": maps.B.astype(np.float32), "mask": maps.mask.astype(bool)}
+    if maps.t_object is not None:
+        arrays["t_object"] = maps.t_object.astype(np.float32)
     for k, v in arrays.items():
         if v.dtype.kind == "f" and not np.isfinite(v).all():
             raise ValueError(f"non-finite values in truth map '{k}'; refusing to write")
@@ -151,13 +174,19 @@ def write_truth(dataset_dir: str | Path, name: str, maps: TruthMaps) -> Path:
 
 def read_truth(path: str | Path) -> TruthMaps:
     with np.load(path, allow_pickle=False) as z:
-        return TruthMaps(t=z["t"], t_clean=z["t_clean"], B=z["B"], mask=z["mask"].astype(bool))
+        return TruthMaps(t=z["t"], t_clean=z["t_clean"], B=z["B"], mask=z["mask"].astype(bool),
+                         t_object=z["t_object"] if "t_object" in z.files else None)
 
 
 def oracle_restore(images: np.ndarray, maps: TruthMaps, mask: np.ndarray, t_min: float = 1e-3) -> np.ndarray:
-    """J t_clean = (I - B) t_clean / t inside ``mask`` (clipped to [0, 1]); the input elsewhere."""
+    """(I - B) / t_object inside ``mask`` (clipped to [0, 1]), or (I - B) t_clean / t where the truth
+    has no ``t_object`` (the direct transmission only: it over-brightens behind forward scattering);
+    the input elsewhere."""
     imgs = np.asarray(images, np.float64)
     m = np.asarray(mask, bool) & maps.mask
-    t = np.maximum(maps.t.astype(np.float64), t_min)
-    j = (imgs - maps.B) * (maps.t_clean / t)[..., None]
+    if maps.t_object is not None:
+        gain = 1.0 / np.maximum(maps.t_object.astype(np.float64), t_min)
+    else:
+        gain = maps.t_clean / np.maximum(maps.t.astype(np.float64), t_min)
+    j = (imgs - maps.B) * gain[..., None]
     return np.where(m[..., None], np.clip(j, 0.0, 1.0), imgs)

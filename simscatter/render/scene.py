@@ -80,7 +80,8 @@ def place_object(mesh: trimesh.Trimesh, rotation: np.ndarray, offset_m) -> trime
     return out
 
 
-def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None):
+def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None,
+                  emitter: dict | None = None):
     """The object as a Mitsuba mesh. With ``vertex_rgb`` (linear albedo per vertex), its diffuse
     albedo is that colour's luminance, interpolated over the faces: a ``blendbsdf`` of the material
     with albedo 0 and 1 weighted by it (pplastic is linear in its albedo and cannot take a
@@ -93,6 +94,8 @@ def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | No
                 "bsdf_1": dict(bsdf, diffuse_reflectance={"type": "spectrum", "value": 1.0})}
         check_scene_dict({"bsdf": bsdf}, "object")
     props["bsdf"] = mi.load_dict(bsdf)
+    if emitter is not None:
+        props["emitter"] = mi.load_dict(emitter)
     v = np.ascontiguousarray(mesh.vertices, dtype=np.float32)
     f = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
     n = np.ascontiguousarray(mesh.vertex_normals, dtype=np.float32)
@@ -189,15 +192,16 @@ def polarizer_sheet(z_m: float, theta_deg: float, half_size_m: float) -> dict:
 
 def load_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients,
                object_world: trimesh.Trimesh, spp: int | None = None, extra: dict | None = None,
-               vertex_rgb: np.ndarray | None = None):
+               vertex_rgb: np.ndarray | None = None, object_emitter: dict | None = None):
     """Build the Mitsuba scene; ``extra`` adds or replaces top-level entries (benchmarks, tests);
-    ``vertex_rgb``: the object's per-vertex albedo (replaces the material's uniform one)."""
+    ``vertex_rgb``: the object's per-vertex albedo (replaces the material's uniform one);
+    ``object_emitter``: makes the object an emitter too (the oracle's transmission render)."""
     import mitsuba as mi
     from .phase import register
     register()
     sensor.register()
     d = scene_dict(spec, material, medium, spp)
-    d[OBJECT_ID] = _mitsuba_mesh(object_world, bsdf_dict(material, spec.tank.water_ior), vertex_rgb)
+    d[OBJECT_ID] = _mitsuba_mesh(object_world, bsdf_dict(material, spec.tank.water_ior), vertex_rgb, object_emitter)
     if extra:
         d.update(extra)
     return mi.load_dict(d)
