@@ -27,3 +27,8 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) demo-out build *.egg-info
+
+.PHONY: validate
+# The physics validation report (Eq. 1, Beer-Lambert, Malus) into docs/validation/ (~15-25 min on 2 cores)
+validate: $(STAMP)
+	$(BIN)/simscatter validate --scene scenes/mus_polar3d.toml --out docs/validation

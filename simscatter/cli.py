@@ -228,3 +228,51 @@ def _plot_medium(path: Path, rows, fit) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+# ----------------------------------------------------------------------------------------------
+# simscatter validate (issue 6): Eq. 1 vs renders, Beer-Lambert, Malus' law -> a report
+
+@main.command()
+@click.option("--scene", "scene_path", required=True, type=click.Path(), help="scene TOML (the rig)")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="report folder")
+@click.option("--quick", is_flag=True, help="tiny resolution and few samples (a smoke run, not the report)")
+@click.option("--width", type=int, help="image width of the Eq. 1 comparison [px]")
+@click.option("--height", type=int, help="image height of the Eq. 1 comparison [px]")
+@click.option("--spp", type=int, help="samples per pixel and seed of the single-scatter render")
+@click.option("--seeds", "n_seeds", type=int, help="independent renders per dose (>= 2: the noise estimate)")
+@click.option("--seed", type=int, help="first seed (the others are seed + 1000 i)")
+@click.option("--doses", help="comma-separated doses [ml] > 0; default: the scene's doses > 0")
+@bad_input_is_exit_2
+def validate(scene_path, out_dir, quick, width, height, spp, n_seeds, seed, doses) -> None:
+    """Physics validation report: Markdown + PNG + CSV in --out."""
+    import dataclasses
+
+    from . import validate as val
+    from .config import load_scene
+
+    spec = load_scene(scene_path)
+    for n, v in (("--width", width), ("--height", height), ("--spp", spp)):
+        _positive_int(n, v)
+    if n_seeds is not None and n_seeds < 2:
+        raise SpecError(f"--seeds = {n_seeds} must be >= 2 (the Monte Carlo error is estimated from them)")
+    if seed is not None and not (0 <= seed < 2**31 - 10000):
+        raise SpecError(f"--seed = {seed} must be in [0, 2^31 - 10000)")
+    dose_list = None
+    if doses is not None:
+        try:
+            dose_list = tuple(float(x) for x in doses.split(",") if x.strip())
+        except ValueError:
+            raise SpecError(f"--doses = {doses!r}: expected comma-separated numbers") from None
+        if not dose_list or not all(math.isfinite(d) and d > 0 for d in dose_list):
+            raise SpecError(f"--doses = {doses!r}: doses must be finite and > 0 ml")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise SpecError(f"--out {out} exists and is not a folder")
+    st = val.QUICK if quick else val.Settings()
+    changes = {"width_px": width, "height_px": height, "spp_single": spp, "n_seeds": n_seeds, "seed": seed,
+               "doses_ml": dose_list}
+    st = dataclasses.replace(st, **{k: v for k, v in changes.items() if v is not None})
+    click.echo(f"validate: {spec.name}, {st.width_px}x{st.height_px} px -> {out}")
+    val.run_suite(spec, out, st, log=click.echo)
+    click.echo(f"wrote {out / 'report.md'}")
