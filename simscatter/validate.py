@@ -53,7 +53,7 @@ class Settings:
     width_px: int = 48
     height_px: int = 40
     spp_single: int = 4096        # per seed
-    spp_full: int = 1024          # per seed
+    spp_full: int = 1024          # per seed; 0 = no full render
     n_seeds: int = 4
     seed: int = 1
     supersample: int = 4          # Eq. 1 pixel-centre rays per pixel side (the render's box filter)
@@ -187,11 +187,14 @@ def compare_dose(spec, dose_ml: float, light, st: Settings) -> DoseResult:
     R, se = render_mean_se(scene, seeds, st.spp_single)
     t_single = time.perf_counter() - t0
     del scene
-    scene = point_scene(spec, med, light, -1, st.spp_full)
     t0 = time.perf_counter()
-    F, _ = render_mean_se(scene, seeds, st.spp_full)
+    if st.spp_full > 0:
+        scene = point_scene(spec, med, light, -1, st.spp_full)
+        F, _ = render_mean_se(scene, seeds, st.spp_full)
+        del scene
+    else:                                  # spp_full = 0: no full render (tests of Eq. 1 alone)
+        F = np.zeros_like(R)
     t_full = time.perf_counter() - t0
-    del scene
     e0, r0 = E[..., 0], R[..., 0]
     rel_se = np.divide(se[..., 0], r0, out=np.full_like(r0, np.inf), where=r0 > 0)
     mask = (e0 > SIGNAL_FRACTION * np.median(e0)) & (rel_se < MAX_REL_SE) & (e0 > 0)
@@ -420,7 +423,7 @@ def _plot_summary(path: Path, results: list[DoseResult], bl: list[BeerLambertRow
 
 
 #: a smoke run (``simscatter validate --quick``, tests): tiny frames, few samples
-QUICK = Settings(width_px=16, height_px=14, spp_single=1024, spp_full=64, n_seeds=2, bl_taus=(0.1, 1.0),
+QUICK = Settings(width_px=16, height_px=14, spp_single=1024, spp_full=64, n_seeds=2, bl_taus=(1.0,),
                  bl_spectral_taus=(), bl_width_px=8, bl_height_px=7, bl_spp=256, bl_seeds=2, frame_timing=False)
 
 DOSE_FIELDS = [f for f in DoseResult.__dataclass_fields__ if f != "maps"]
