@@ -403,9 +403,6 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
     _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
 
 
-if __name__ == "__main__":
-    main()
-
 
 # ----------------------------------------------------------------------------------------------
 # simscatter validate (issue 6): Eq. 1 vs renders, Beer-Lambert, Malus' law -> a report
@@ -453,3 +450,7 @@ def validate(scene_path, out_dir, quick, width, height, spp, n_seeds, seed, dose
     click.echo(f"validate: {spec.name}, {st.width_px}x{st.height_px} px -> {out}")
     val.run_suite(spec, out, st, log=click.echo)
     click.echo(f"wrote {out / 'report.md'}")
+
+
+if __name__ == "__main__":
+    main()
