@@ -313,7 +313,7 @@ def _finish(summary, out_dir, executor) -> None:
 
 def _canonical(cmd: str, pairs) -> str:
     """The command as the dataset README records it: the options that decide the bytes only."""
-    return " ".join([f"simscatter {cmd}"] + [f"{k} {v}" for k, v in pairs if v not in (None, False)])
+    return " ".join([f"simscatter {cmd}"] + [k if v is True else f"{k} {v}" for k, v in pairs if v not in (None, False)])
 
 
 _sweep_common = [
@@ -332,6 +332,8 @@ _sweep_common = [
     click.option("--height", type=int, help="image height [px]"),
     click.option("--seed", type=int, help="global seed (default: the scene's render.seed)"),
     click.option("--split", "split_text", default="8:1:1", show_default=True, help="train:val:test ratios, by object"),
+    click.option("--truth", is_flag=True, help="also write MuS-Polar3D_Truth/<name>.npz for the evaluation's oracle "
+                                                "(three more renders per turbid sample)"),
 ]
 
 
@@ -348,7 +350,7 @@ def _with_common(fn):
 @click.option("--independent-doses", is_flag=True, help="a seed per dose instead of correlated sampling")
 @bad_input_is_exit_2
 def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
-          split_text, views, doses_text, independent_doses) -> None:
+          split_text, truth, views, doses_text, independent_doses) -> None:
     """Every object x view x dose in the MuS-Polar3D layout, with split lists, manifest and README.
     Resumable: rerun the same command to finish an interrupted run. Exit 1 if some samples failed."""
     from .config import load_scene
@@ -364,12 +366,13 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
     view_list = [v.strip() for v in views.split(",") if v.strip()]
     plan = plan_sweep(scene_path, objects, views=view_list, base_overrides=ovr,
                       global_seed=seed if seed is not None else spec.render.seed, ratios=ratios,
-                      correlated=not independent_doses)
+                      correlated=not independent_doses, truth=truth)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("sweep", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
                                    ("--views", ",".join(view_list)), ("--doses", doses_text), ("--spp", spp),
                                    ("--width", width), ("--height", height), ("--seed", seed),
                                    ("--split", split_text), ("--independent-doses", independent_doses or None),
+                                   ("--truth", truth or None),
                                    ("--out", "DIR")])
     _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
 
@@ -380,7 +383,7 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
 @click.option("--dose-range", "dose_range", default="5,60", show_default=True, help="lo,hi dose [ml], drawn uniformly")
 @bad_input_is_exit_2
 def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
-             split_text, count, dose_range) -> None:
+             split_text, truth, count, dose_range) -> None:
     """A randomized pretraining set: material within its class ranges, view, object scale and offset,
     lighting and dose drawn per sample from the seed; same layout, parameters in the sidecars."""
     from .config import load_scene
@@ -394,12 +397,12 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
         raise SpecError(f"--dose-range = {dose_range!r} must be lo,hi")
     plan = plan_pretrain(scene_path, parse_objects(objects_spec, spec.object.material), count=count,
                          base_overrides=ovr, global_seed=seed if seed is not None else spec.render.seed,
-                         dose_range_ml=tuple(lohi), ratios=parse_ratios(split_text))
+                         dose_range_ml=tuple(lohi), ratios=parse_ratios(split_text), truth=truth)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("pretrain", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
                                       ("--count", count), ("--dose-range", dose_range), ("--spp", spp),
                                       ("--width", width), ("--height", height), ("--seed", seed),
-                                      ("--split", split_text), ("--out", "DIR")])
+                                      ("--split", split_text), ("--truth", truth or None), ("--out", "DIR")])
     _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
 
 

@@ -347,3 +347,22 @@ def test_dask_worker_that_dies_has_its_job_retried(tmp_path, variant):
                  progress=False)
     assert (tmp_path / "m" / "died").exists()
     assert s.ok == 2 and s.failed == 0
+
+
+def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant):
+    """--truth writes the oracle's maps for every turbid sample (checksummed like its other files),
+    and `simscatter evaluate` on the sweep then scores the oracle instead of skipping it."""
+    out = tmp_path / "t"
+    r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front",
+                                  "--doses", "0,40", "--seed", "3", "--truth", "--out", str(out)] + TINY)
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (out / "MuS-Polar3D_Truth").iterdir()) == ["Sphere_front_1.npz"]
+    man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
+    assert man["Sphere_front_1"][8] == str(int(man["Sphere_front_0"][8]) + 1)  # one more file
+    assert "--truth" in (out / "README.md").read_text() and "--truth True" not in (out / "README.md").read_text()
+    ev = tmp_path / "ev"
+    r = CliRunner().invoke(main, ["evaluate", "--dataset", str(out), "--method", "identity", "--method", "oracle",
+                                  "--normals", "none", "--out", str(ev)])
+    assert r.exit_code == 0, r.output
+    report = (ev / "report.md").read_text()
+    assert "oracle: skipped" not in report and "| Oracle | skipped |" not in report

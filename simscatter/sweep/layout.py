@@ -130,6 +130,8 @@ def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[s
               "`<name>.json` (sidecar: everything needed to reproduce the sample) as in the real dataset; "
               "`MuS-Polar3D_Raw/` when the scene's camera.mosaic is on.",
               "- `MuS-Polar3D_3D/<Object>.obj`: each base object's mesh as used, normalised (metres).",
+              "- `MuS-Polar3D_Truth/<name>.npz` (with `--truth`): the oracle's true direct transmission t, "
+              "the object light's transmission t_object and the backscatter B (simscatter/descatter/truth.py).",
               "- `manifest.csv`: per sample status, seed, split, sha256 of the .mat and of all its files, error.",
               "- `timings.csv`: seconds per sample (the only file that differs between identical runs, with "
               "the state folder `.simscatter/`).", "",

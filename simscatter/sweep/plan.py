@@ -175,6 +175,7 @@ class Job:
     material_params: tuple = ()        # sorted (key, value): a sampled member of the material class
     samples: tuple = ()
     extra: str = "{}"                  # JSON added to every sidecar under "sweep" (provenance)
+    truth: bool = False                # also write the oracle's MuS-Polar3D_Truth/<name>.npz (k >= 1)
 
     def spec(self) -> SceneSpec:
         return load_scene(self.scene_path).with_overrides(dict(self.overrides))
@@ -208,7 +209,7 @@ def _doses_ok(doses: list[float]) -> None:
 
 
 def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str], base_overrides: dict,
-               global_seed: int, ratios=(8, 1, 1), correlated: bool = True) -> Plan:
+               global_seed: int, ratios=(8, 1, 1), correlated: bool = True, truth: bool = False) -> Plan:
     """Every object x view x the scene's dose levels (after ``base_overrides``)."""
     spec = load_scene(scene_path).with_overrides(base_overrides)
     doses = list(spec.medium.dose_levels_ml)
@@ -235,7 +236,7 @@ def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str],
                      "clean_and_ground_truth": "rendered once per object-view and reused for every dose"}
             jobs.append(Job(f"{obj.name}_{view}", obj.name, view, str(Path(scene_path).resolve()),
                             tuple(sorted(ovr.items())), obj.material, (), samples,
-                            json.dumps(extra, sort_keys=True)))
+                            json.dumps(extra, sort_keys=True), truth))
     splits = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
     desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "views": views, "doses_ml": doses,
             "objects": [dataclasses.asdict(o) for o in objects], "ratios": list(ratios),
@@ -280,7 +281,7 @@ def draw_pretrain(rng: np.random.Generator, spec: SceneSpec, material, dose_rang
 
 
 def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, base_overrides: dict,
-                  global_seed: int, dose_range_ml=(5.0, 60.0), ratios=(8, 1, 1)) -> Plan:
+                  global_seed: int, dose_range_ml=(5.0, 60.0), ratios=(8, 1, 1), truth: bool = False) -> Plan:
     """``count`` randomized samples (each with its clean reference), objects taken in turn; sample i's
     parameters come from its own generator (seed, "pretrain", i), so any subset regenerates alike."""
     if count < 1:
@@ -311,7 +312,7 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
                  "clean_and_ground_truth": "the k = 0 capture, rendered once with the same seed and reused"}
         jobs.append(Job(f"{name}_{view}", name, view, str(Path(scene_path).resolve()),
                         tuple(sorted(ovr_all.items())), obj.material, tuple(sorted(params.items())),
-                        samples, json.dumps(extra, sort_keys=True)))
+                        samples, json.dumps(extra, sort_keys=True), truth))
         splits_of[name] = base_split[obj.name]
     desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "count": count,
             "dose_range_ml": [lo, hi], "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()},

@@ -106,7 +106,13 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
             cap.metadata["sweep"] = dict(extra, seed=s.seed)
             if not all(np.isfinite(a).all() for a in (cap.images, cap.clean_images)):
                 raise ValueError("non-finite image values")
-            files = digest_files(out, write_sample(out, cap))
+            written = write_sample(out, cap)
+            if job.truth:  # the oracle's t, t_object and B: three more renders (descatter/truth.py)
+                from ..descatter.truth import compute_truth, write_truth
+                maps = compute_truth(spec, mat, job.view, s.dose_ml, seed=s.seed, spp=cap.metadata["spp"],
+                                     gain=cap.metadata["sensor"]["gain_per_radiance"])
+                written.append(write_truth(out, s.name, maps))
+            files = digest_files(out, written)
             emit(_record(s, "ok", time.perf_counter() - t1, files))
         except Exception as exc:
             emit(_record(s, "failed", time.perf_counter() - t1, error=_error(exc)))
