@@ -9,6 +9,8 @@
    unscattered light arrives: render(tau) / render(clear water) against the response-weighted
    exp(-sigma_t(lambda) d) per pixel, d = the pixel's water path.
 3. Malus' law with a finite extinction ratio for :func:`simscatter.camera.analyzer_images`.
+4. Schechner & Karpel's B_inf, p_scat and t estimated from a capture with the rig's own lights
+   (:func:`schechner_karpel_check`) against the simulator's true values (``descatter/truth.py``).
 
 Why max_depth 4 is single scattering: volpath counts every interaction, the two delta interfaces of
 the front wall included, and a point light is reached only by next-event estimation from a medium
@@ -17,10 +19,8 @@ exactly 0; depth 4 adds the paths camera -> wall -> wall -> one scattering -> li
 line of sight; depth 5 adds double scattering and single scattering after a reflection at the back
 wall (tests/test_eq1.py holds all three).
 
-Not done here: the Schechner-Karpel estimates (B_inf and t from a synthetic capture) belong to the
-descattering methods (``simscatter/descatter/``, another branch); :func:`run_suite` is where they
-would be called, on a capture rendered with the rig's own lights. The rig's own lights (uniform
-environment and ceiling panel outside the tank) are not evaluated by Eq. 1 yet: only the point light.
+Not done here: Eq. 1 for the rig's own lights (uniform environment and ceiling panel outside the
+tank): only the point light in the water is evaluated.
 """
 from __future__ import annotations
 
@@ -67,6 +67,9 @@ class Settings:
     bl_seeds: int = 4
     light_fraction: tuple = LIGHT_FRACTION
     frame_timing: bool = True     # time Eq. 1 on a full 1224 x 1024 frame
+    sk_width_px: int = 96         # Schechner-Karpel check: a capture with the rig's own lights
+    sk_height_px: int = 80
+    sk_spp: int = 256
 
 
 def _setup():
@@ -336,6 +339,56 @@ def time_full_frame(spec, dose_ml, light, nodes=eq1.DEFAULT_NODES) -> dict:
             "eval_s": t2 - t1, "max_rel_change_half_nodes": conv}
 
 
+def schechner_karpel_check(spec, dose_ml: float, st: Settings, shape: str = "sphere") -> dict:
+    """Schechner & Karpel's B_inf, p_scat and t estimated from a capture of ``shape`` in the rig (its own
+    lights, sensor noise off, so the model's error is not hidden in noise) against their true values:
+
+    - t: the true direct transmission along each object pixel's water path (truth.py's ``t``), and
+      ``t_object``, the object light's transmission with forward scattering;
+    - B: the backscatter in front of the object, rendered with the object a perfect absorber;
+    - B_inf: what object-free pixels would show with an infinitely deep tank. In the model
+      I = J t + B_inf (1 - t) an object-free pixel, which sees the black backdrop through the whole
+      tank, shows B_inf (1 - t_bg); so B_inf = B / (1 - t_bg) there, t_bg = the direct
+      transmission of its full water path. SK takes those pixels as B_inf itself (t_bg = 0).
+    """
+    from scipy import ndimage
+
+    from .capture import capture
+    from .descatter.methods import schechner_karpel, schechner_karpel_estimate
+    from .descatter.truth import compute_truth, response_weighted_transmission
+    from .materials import load_material
+    from .medium import coefficients
+    from .render import sensor
+    from . import polar
+    sp = _sized(spec, st.sk_width_px, st.sk_height_px, **{"object.shape": shape, "camera.noise": "off"})
+    mat = load_material(sp.object.material)
+    cap, _ = capture(sp, mat, "front", dose_ml, k=1, seed=st.seed, spp=st.sk_spp, clean_reference=False)
+    gain = cap.metadata["sensor"]["gain_per_radiance"]
+    tr = compute_truth(sp, mat, "front", dose_ml, seed=st.seed, spp=int(cap.metadata["spp"]), gain=gain)
+    gt = cap.ground_truth
+    mask = gt.mask
+    background = ~ndimage.binary_dilation(mask, iterations=max(2, st.sk_width_px // 24))  # away from the object's halo
+    est = schechner_karpel_estimate(cap.images, background)
+    _, t_est, b_est = schechner_karpel(cap.images, estimate=est, return_maps=True)
+    medium = coefficients(sp, dose_ml)
+    rwl, rr = sensor.load_response(sp.camera.spectral_response, Path(sp.source).parent if sp.source else None)
+    t_bg = response_weighted_transmission(medium.wavelength_nm, medium.sigma_t_per_m, gt.water_path_m[background], rwl, rr)
+    b_true_s = polar.stokes_from_images(tr.B.astype(np.float64))
+    b_inf_true = float((b_true_s[background][:, 0] / (1.0 - t_bg)).mean())
+    b_mask = b_true_s[mask].mean(axis=0)
+    p_true = float(np.hypot(b_mask[1], b_mask[2]) / b_mask[0])
+    b_est_s0 = b_est.sum(axis=-1)[mask] / 2.0  # I0 + I45 + I90 + I135 = 2 S0
+    return {"dose_ml": float(dose_ml), "pixels_object": int(mask.sum()), "pixels_background": int(background.sum()),
+            "b_inf_est": est.b_inf, "b_inf_true": b_inf_true, "b_inf_ratio": est.b_inf / b_inf_true,
+            "t_bg_mean": float(t_bg.mean()),
+            "p_scat_est": est.p_scat, "p_scat_true": p_true,
+            "t_est_mean": float(t_est[mask].mean()), "t_true_mean": float(tr.t[mask].mean()),
+            "t_object_mean": float(tr.t_object[mask].mean()),
+            "t_mean_abs_err": float(np.abs(t_est[mask] - tr.t[mask]).mean()),
+            "b_est_mean": float(b_est_s0.mean()), "b_true_mean": float(b_true_s[mask][:, 0].mean()),
+            "b_mean_rel_err": float(np.abs(b_est_s0 - b_true_s[mask][:, 0]).mean() / b_true_s[mask][:, 0].mean())}
+
+
 def _atomic_write(path: Path, writer):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent)
@@ -424,7 +477,8 @@ def _plot_summary(path: Path, results: list[DoseResult], bl: list[BeerLambertRow
 
 #: a smoke run (``simscatter validate --quick``, tests): tiny frames, few samples
 QUICK = Settings(width_px=16, height_px=14, spp_single=1024, spp_full=64, n_seeds=2, bl_taus=(1.0,),
-                 bl_spectral_taus=(), bl_width_px=8, bl_height_px=7, bl_spp=256, bl_seeds=2, frame_timing=False)
+                 bl_spectral_taus=(), bl_width_px=8, bl_height_px=7, bl_spp=256, bl_seeds=2, frame_timing=False,
+                 sk_width_px=24, sk_height_px=20, sk_spp=16)
 
 DOSE_FIELDS = [f for f in DoseResult.__dataclass_fields__ if f != "maps"]
 
@@ -448,12 +502,16 @@ def run_suite(spec, out_dir, st: Settings = Settings(), log=print) -> dict:
             f"(SE {100 * b.rel_se:.3f}%)")
     malus = malus_check()
     timing = time_full_frame(spec, doses[-1], light, st.nodes) if st.frame_timing else None
-    # Schechner-Karpel (B_inf and t from a synthetic capture vs their true values) goes here once
-    # simscatter/descatter/ is merged: render a capture with the rig's lights, estimate, compare.
+    sk = [schechner_karpel_check(spec, dose, st) for dose in doses] if st.sk_spp else []
+    for r in sk:
+        log(f"  Schechner-Karpel {r['dose_ml']:g} ml: B_inf est/true {r['b_inf_ratio']:.3f}, p_scat "
+            f"{r['p_scat_est']:.3f} vs {r['p_scat_true']:.3f}, t {r['t_est_mean']:.3f} vs {r['t_true_mean']:.3f}")
     out = Path(out_dir)
     _write_csv(out / "eq1_per_dose.csv", [{k: getattr(r, k) for k in DOSE_FIELDS} for r in results])
     _write_csv(out / "beer_lambert.csv", [asdict(b) for b in bl])
     _write_csv(out / "malus.csv", malus)
+    if sk:
+        _write_csv(out / "schechner_karpel.csv", sk)
     for r in results:
         _plot_dose(out / f"dose_{r.dose_ml:g}ml.png", r)
     _plot_summary(out / "summary.png", results, bl)
@@ -463,12 +521,14 @@ def run_suite(spec, out_dir, st: Settings = Settings(), log=print) -> dict:
             "mitsuba": v.mitsuba_version, "full_frame_timing": timing}
     _atomic_write(out / "results.json", lambda tmp: Path(tmp).write_text(json.dumps(
         meta | {"doses": [{k: getattr(r, k) for k in DOSE_FIELDS} for r in results],
-                "beer_lambert": [asdict(b) for b in bl], "malus": malus}, indent=2, default=float) + "\n"))
-    _atomic_write(out / "report.md", lambda tmp: Path(tmp).write_text(_markdown(spec, light, st, results, bl, malus, timing, v)))
-    return {"doses": results, "beer_lambert": bl, "malus": malus, "timing": timing}
+                "beer_lambert": [asdict(b) for b in bl], "malus": malus, "schechner_karpel": sk},
+        indent=2, default=float) + "\n"))
+    _atomic_write(out / "report.md", lambda tmp: Path(tmp).write_text(
+        _markdown(spec, light, st, results, bl, malus, timing, v, sk)))
+    return {"doses": results, "beer_lambert": bl, "malus": malus, "timing": timing, "schechner_karpel": sk}
 
 
-def _markdown(spec, light, st, results, bl, malus, timing, v) -> str:
+def _markdown(spec, light, st, results, bl, malus, timing, v, sk=()) -> str:
     L = []
     L.append(f"# Physics validation: scene `{spec.name}`\n")
     L.append(f"Generated by `simscatter validate` ({v.variant}, Mitsuba {v.mitsuba_version}); regenerate with "
@@ -537,9 +597,26 @@ def _markdown(spec, light, st, results, bl, malus, timing, v) -> str:
     L.append("|---|---|---|")
     for m in malus:
         L.append(f"| {m['extinction_ratio']:g} | {m['max_abs_err']:.2e} | {m['max_rel_err']:.2e} |")
+    if sk:
+        L.append("\n## 4. Schechner-Karpel quantities from a synthetic capture\n")
+        L.append(f"A resin sphere in the rig with its own lights (ambient + ceiling panel), {st.sk_width_px}x"
+                 f"{st.sk_height_px} px, {st.sk_spp} spp, sensor noise off. Estimated as "
+                 "`descatter.methods.schechner_karpel` does (B_inf, p_scat and the AoP from object-free pixels away "
+                 "from the object, then t = 1 - B / B_inf with B = polarization difference / p_scat); true values from "
+                 "the oracle's renders (`descatter/truth.py`): t = direct transmission of each object pixel's water "
+                 "path (t_object: with forward scattering), B = the veiling light in front of the object (object made "
+                 "a perfect absorber), B_inf = object-free B / (1 - t_bg), t_bg = the direct transmission of the whole "
+                 "tank depth there (SK assumes t_bg = 0). B in S0 units.\n")
+        L.append("| dose ml | B_inf est | B_inf true | est/true | t_bg | p_scat est | p_scat true (B on object) "
+                 "| t est | t true | t_object | mean \\|t err\\| | B est | B true | B mean rel err |")
+        L.append("|---" * 14 + "|")
+        for r in sk:
+            L.append(f"| {r['dose_ml']:g} | {r['b_inf_est']:.4f} | {r['b_inf_true']:.4f} | {r['b_inf_ratio']:.3f} | "
+                     f"{r['t_bg_mean']:.3f} | {r['p_scat_est']:.3f} | {r['p_scat_true']:.3f} | {r['t_est_mean']:.3f} | "
+                     f"{r['t_true_mean']:.3f} | {r['t_object_mean']:.3f} | {r['t_mean_abs_err']:.3f} | "
+                     f"{r['b_est_mean']:.4f} | {r['b_true_mean']:.4f} | {100 * r['b_mean_rel_err']:.1f}% |")
+        L.append("\nNumbers: [schechner_karpel.csv](schechner_karpel.csv).\n")
     L.append("\n## Not in this report\n")
-    L.append("- The Schechner-Karpel quantities (B_inf and t estimated from a synthetic capture): built with the "
-             "descattering methods (`simscatter/descatter/`), to be called from `validate.run_suite`.")
     L.append("- Eq. 1 for the rig's own lights (uniform environment and ceiling panel outside the tank, reaching the "
              "water through the walls with Fresnel and total internal reflection): only the point light in the water "
              "is evaluated.")

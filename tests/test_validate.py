@@ -28,6 +28,18 @@ def test_beer_lambert_within_one_percent(variant, rig):
     assert abs(r3.rendered - r3.expected * np.exp(-0.05 * 3.0)) > 5 * r3.rel_se * r3.expected
 
 
+def test_schechner_karpel_b_inf_is_biased_by_the_finite_tank(variant, rig):
+    """SK takes object-free pixels as B_inf; through a tank of finite depth they show B_inf (1 - t_bg),
+    so the estimate is low by about that factor, most at low dose (clear water, t_bg near 1)."""
+    from simscatter import validate as V
+    low, high = (V.schechner_karpel_check(rig, d, V.QUICK) for d in (10.0, 60.0))
+    for r in (low, high):
+        assert abs(r["b_inf_ratio"] - (1.0 - r["t_bg_mean"])) < 0.12, r
+        assert 0.0 < r["t_true_mean"] < r["t_object_mean"] <= 1.05 and 0.05 < r["p_scat_est"] < 0.5
+    assert low["b_inf_ratio"] < 0.6 < high["b_inf_ratio"] <= 1.1
+    assert low["t_true_mean"] > high["t_true_mean"]
+
+
 def test_malus_law_with_extinction_ratio():
     from simscatter import validate as V
     rows = V.malus_check()
@@ -52,10 +64,10 @@ def test_validate_command_writes_the_report(variant, tmp_path):
                                   "--doses", "30", "--width", "8", "--height", "7", "--spp", "256"])
     assert r.exit_code == 0, r.output
     for name in ("report.md", "eq1_per_dose.csv", "beer_lambert.csv", "malus.csv", "summary.png", "dose_30ml.png",
-                 "results.json"):
+                 "results.json", "schechner_karpel.csv"):
         assert (out / name).is_file(), name
     text = (out / "report.md").read_text()
-    assert "Pixels with enough signal" in text and "| 30 |" in text
+    assert "Pixels with enough signal" in text and "| 30 |" in text and "## 4. Schechner-Karpel" in text
     assert "nan" not in (out / "eq1_per_dose.csv").read_text().lower()
 
 
