@@ -30,6 +30,6 @@ clean:
 	rm -rf $(VENV) demo-out build *.egg-info
 
 .PHONY: validate
-# The physics validation report (Eq. 1, Beer-Lambert, Malus) into docs/validation/ (~15-25 min on 2 cores)
+# The physics validation report (Eq. 1, Beer-Lambert, Malus, Schechner-Karpel) into docs/validation/ (~20-30 min on 2 cores)
 validate: $(STAMP)
 	$(BIN)/simscatter validate --scene scenes/mus_polar3d.toml --out docs/validation

@@ -5,7 +5,6 @@ truth (identical for both) is traced once.
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import platform
 import re
@@ -15,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, camera, polar, texture
+from . import __version__, camera, texture
 from .config import SceneSpec, SpecError
 from .materials import MaterialSpec
 from .medium import MediumCoefficients, coefficients

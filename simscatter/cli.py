@@ -189,8 +189,6 @@ def medium(scene_path, stock, doses, csv_path, plot_path) -> None:
 
 
 def _plot_medium(path: Path, rows, fit) -> None:
-    import os
-    import tempfile
 
     import matplotlib
     matplotlib.use("Agg")
@@ -214,16 +212,12 @@ def _plot_medium(path: Path, rows, fit) -> None:
     b.legend(fontsize=8)
     b.set_title("scattering coefficient")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".plot-", suffix=".png", dir=path.parent)
-    os.close(fd)
+    from ._atomic import atomic_path
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 

@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from . import eq1
+from ._atomic import atomic_path
 
 SINGLE_SCATTER_MAX_DEPTH = 4
 #: default point light, as fractions of the tank's inner half extents (x, y, z): above, right and
@@ -390,15 +389,8 @@ def schechner_karpel_check(spec, dose_ml: float, st: Settings, shape: str = "sph
 
 
 def _atomic_write(path: Path, writer):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         writer(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _write_csv(path: Path, rows: list[dict]):

@@ -1,5 +1,4 @@
 """End-to-end capture on the quick scene: conventions, layout, determinism, bad input."""
-import hashlib
 import json
 
 import numpy as np

@@ -1,7 +1,6 @@
 """The oracle's truth maps on a real (tiny) render: B off the mask is the sample's images, B on the
 mask is darker, t is the closed-form response-weighted Beer-Lambert transmission."""
 import numpy as np
-import pytest
 
 from simscatter.descatter.truth import compute_truth, response_weighted_transmission
 

@@ -33,7 +33,6 @@ def test_coefficients_follow_the_optics_model(quick_spec):
 
 
 def test_scene_uses_the_spectral_medium(variant, quick_spec):
-    import mitsuba as mi
     from simscatter.materials import load_material
     from simscatter.render.scene import scene_dict
     c = coefficients(quick_spec, 40.0)

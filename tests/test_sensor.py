@@ -77,7 +77,6 @@ def test_a_flat_spectrum_reads_one_with_any_response(variant):
 
 def test_luminance_response_equals_the_stokes_integrators_y(variant):
     """With the CIE y response the sensor route reproduces what stokes(volpath) + Y gave before."""
-    import mitsuba as mi
     from simscatter.render.stokes import render_stokes
     film = {"type": "hdrfilm", "width": R, "height": R, "rfilter": {"type": "box"}, "pixel_format": "rgb"}
     ours = _ours(sensor.load_response("cie1931_y"), seed=4)

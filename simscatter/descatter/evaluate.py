@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
+from .._atomic import atomic_write
 from ..config import SpecError
 from . import metrics as M
 from .methods import Method, MethodSkipped, check_output
@@ -224,19 +225,7 @@ def write_enhanced(mat_path: Path, enhanced: np.ndarray) -> None:
     scipy.io.savemat(buf, arrays, do_compression=True, format="5")
     data = bytearray(buf.getvalue())
     data[:116] = _MAT_HEADER.ljust(116, b" ")
-    _atomic_write(mat_path, bytes(data))
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write(mat_path, bytes(data))
 
 
 # --------------------------------------------------------------------------- aggregation

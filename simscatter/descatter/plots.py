@@ -82,7 +82,7 @@ def heatmap(path: Path, s, outputs: dict, normals: dict, gt_n: np.ndarray, res) 
         out = np.clip(outputs[m], 0, 1)
         axes[0, j].imshow(out.mean(axis=-1), cmap="gray", vmin=0, vmax=1)
         axes[0, j].set_title(_label(m), fontsize=8)
-        im = axes[1, j].imshow(np.abs(out - s.clean).mean(axis=-1), cmap="magma", vmin=0, vmax=0.5)
+        axes[1, j].imshow(np.abs(out - s.clean).mean(axis=-1), cmap="magma", vmin=0, vmax=0.5)
         axes[1, j].set_title("|error|", fontsize=8)
     for i, pr in enumerate(res.predictors, start=2):
         axes[i, 0].set_title(f"{pr}: normal error", fontsize=8)

@@ -31,8 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import io
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,18 +156,8 @@ def truth_bytes(maps: TruthMaps) -> bytes:
 
 def write_truth(dataset_dir: str | Path, name: str, maps: TruthMaps) -> Path:
     """Write ``MuS-Polar3D_Truth/<name>.npz`` atomically (temp file + rename)."""
-    path = truth_path(dataset_dir, name)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = truth_bytes(maps)
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}-", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    from .._atomic import atomic_write
+    return atomic_write(truth_path(dataset_dir, name), truth_bytes(maps))
 
 
 def read_truth(path: str | Path) -> TruthMaps:

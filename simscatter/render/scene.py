@@ -138,7 +138,7 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     """The Mitsuba scene as plain data, without the object (added by :func:`load_scene`)."""
     import mitsuba as mi
     T = mi.ScalarTransform4f
-    tank, cam, cam_spec = spec.tank, camera_geometry(spec), spec.camera
+    tank, cam = spec.tank, camera_geometry(spec)
     base_dir = Path(spec.source).parent if spec.source else None
     hi = np.array([tank.inner_width_m, tank.inner_height_m, tank.inner_depth_m]) / 2.0
     ho = hi + tank.wall_thickness_m

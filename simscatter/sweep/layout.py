@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import __version__
 from .plan import SPLITS, Plan
-from .state import atomic_write
+from .._atomic import atomic_write
 
 MESH_DIR = "MuS-Polar3D_3D"
 SPLIT_FILE = "{}_list_withoutcleanwater.csv"

@@ -18,6 +18,7 @@ import os
 import shutil
 from pathlib import Path
 
+from .._atomic import atomic_write
 from ..config import SpecError
 from ..writers.mus_polar3d import POL_DIR
 from .worker import file_sha256
@@ -73,17 +74,6 @@ def check_plan(out: Path, fingerprint: str, summary: dict) -> None:
         return
     atomic_write(p, (json.dumps({"fingerprint": fingerprint, **summary}, indent=2, sort_keys=True, default=str)
                      + "\n").encode())
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write to a temporary file beside ``path``, fsync, rename over it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp-{path.name}-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def remove_leftovers(out: Path) -> list[Path]:
