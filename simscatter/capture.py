@@ -21,7 +21,7 @@ from .medium import MediumCoefficients, coefficients
 from .render import variant as _variant
 from .render.groundtruth import GroundTruth
 from .render.stokes import LUMINANCE as _LUMINANCE
-from .shapes import VIEWS, normalise, resolve, vertex_albedo, view_rotation
+from .shapes import VIEWS, normalise, object_rotation, resolve, vertex_albedo
 
 CONVENTIONS = {
     "stokes_frame": "x = image right, y = image up, as the camera looks at the scene (Mitsuba stokes.cpp)",
@@ -140,7 +140,7 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
         base = vertex_rgb @ _LUMINANCE if vertex_rgb is not None else material.diffuse_albedo
         mesh_n, grey = texture.textured(mesh_n, base, level, spec.object.texture_seed)
         vertex_rgb = np.repeat(grey[:, None], 3, axis=1)
-    rot = view_rotation(view)
+    rot = object_rotation(view, spec.object.yaw_deg, spec.object.tilt_deg)
     world = place_object(mesh_n, rot, spec.object.offset_m)
     turbid = coefficients(spec, dose_ml)
     clean = coefficients(spec, 0.0)
@@ -215,7 +215,8 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
             "medium": coeffs.to_dict(),
             "camera": cam.to_dict(),
             "sensor": sensor,
-            "object_pose": {"view_rotation": rot.tolist(), "offset_m": list(spec.object.offset_m),
+            "object_pose": {"rotation": rot.tolist(), "yaw_deg": spec.object.yaw_deg, "tilt_deg": spec.object.tilt_deg,
+                            "offset_m": list(spec.object.offset_m),
                             "rotation_about": "tank centre", "view_axis_angle_deg": list(VIEWS[view])},
             "mesh": {"source": spec.object.shape, "vertices": int(len(mesh_n.vertices)),
                      "faces": int(len(mesh_n.faces)), "normalised_sha256": mesh_hash,

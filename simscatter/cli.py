@@ -131,13 +131,13 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
                f"ground truth {tm['ground_truth']:.2f} s, write {t_write:.2f} s, total {time.perf_counter() - t0:.2f} s")
 
 
-def _parse_doses(text: str) -> list[float]:
+def _parse_doses(text: str, option: str = "--doses") -> list[float]:
     try:
         doses = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise SpecError(f"--doses = {text!r} must be comma-separated numbers, e.g. 0,10,20") from None
+        raise SpecError(f"{option} = {text!r} must be comma-separated numbers, e.g. 0,10,20") from None
     if not doses or not all(math.isfinite(d) and d >= 0 for d in doses):
-        raise SpecError(f"--doses = {text!r} must be finite numbers >= 0")
+        raise SpecError(f"{option} = {text!r} must be finite numbers >= 0")
     return doses
 
 
@@ -375,26 +375,35 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
 @_with_common
 @click.option("--count", type=int, required=True, help="number of turbid samples (each with its clean reference)")
 @click.option("--dose-range", "dose_range", default="5,60", show_default=True, help="lo,hi dose [ml], drawn uniformly")
+@click.option("--ntu-range", "ntu_range", help="lo,hi turbidity [NTU] drawn uniformly instead (the scene's turbidity curve)")
 @bad_input_is_exit_2
 def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
-             split_text, truth, count, dose_range) -> None:
-    """A randomized pretraining set: material within its class ranges, view, object scale and offset,
-    lighting and dose drawn per sample from the seed; same layout, parameters in the sidecars."""
+             split_text, truth, count, dose_range, ntu_range) -> None:
+    """A randomized pretraining set: material within its class ranges, view, pose, scale and offset,
+    lighting, texture class and dose (or NTU) drawn per sample from the seed; same layout, parameters
+    in the sidecars."""
     from .config import load_scene
     from .sweep.plan import parse_objects, parse_ratios, plan_pretrain
     from .sweep.run import run_plan
 
     spec = load_scene(scene_path)
     ovr = _base_overrides(spp, width, height, seed)
-    lohi = _parse_doses(dose_range)
+    lohi = _parse_doses(dose_range, "--dose-range")
     if len(lohi) != 2:
         raise SpecError(f"--dose-range = {dose_range!r} must be lo,hi")
+    ntu_lohi = None
+    if ntu_range:
+        ntu_lohi = _parse_doses(ntu_range, "--ntu-range")
+        if len(ntu_lohi) != 2:
+            raise SpecError(f"--ntu-range = {ntu_range!r} must be lo,hi")
     plan = plan_pretrain(scene_path, parse_objects(objects_spec, spec.object.material), count=count,
                          base_overrides=ovr, global_seed=seed if seed is not None else spec.render.seed,
-                         dose_range_ml=tuple(lohi), ratios=parse_ratios(split_text), truth=truth)
+                         dose_range_ml=tuple(lohi), ratios=parse_ratios(split_text), truth=truth,
+                         ntu_range=tuple(ntu_lohi) if ntu_lohi else None)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("pretrain", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
-                                      ("--count", count), ("--dose-range", dose_range), ("--spp", spp),
+                                      ("--count", count), ("--dose-range", None if ntu_range else dose_range),
+                                      ("--ntu-range", ntu_range), ("--spp", spp),
                                       ("--width", width), ("--height", height), ("--seed", seed),
                                       ("--split", split_text), ("--truth", truth or None), ("--out", "DIR")])
     _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)

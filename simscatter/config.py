@@ -45,6 +45,10 @@ class ObjectSpec:
     material: str = _f()
     size_m: float = _f(0.005, 2.0)  # largest bounding-box extent after normalisation
     offset_m: list = _f(-2.0, 2.0, default=[0.0, 0.0, 0.0], length=3)  # from the tank centre
+    # the object's pose on its stand before the view turns it: tilted about its x axis, then turned
+    # about its vertical (y) axis (shapes.object_rotation)
+    yaw_deg: float = _f(-360.0, 360.0, default=0.0)
+    tilt_deg: float = _f(-90.0, 90.0, default=0.0)
     # "mesh": the mesh's vertex colours or texture are its diffuse albedo when it has them;
     # "material": always the material's uniform diffuse_albedo
     albedo: str = _f(choices=("mesh", "material"), default="mesh")

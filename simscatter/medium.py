@@ -174,6 +174,26 @@ def coefficients(spec: SceneSpec, dose_ml: float, stock=None, scale: float | Non
         phase_model=model, phase_key=key)
 
 
+def dose_for_ntu(spec: SceneSpec, ntu: float) -> float:
+    """The emulsion dose [ml] at which the scene's turbidity curve reads ``ntu`` (inverse of
+    :func:`coefficients`' NTU, which increases with the dose)."""
+    from scipy.optimize import brentq
+    stock = stock_for(spec)
+    scale, base, _ = calibration(spec, stock)
+    water = spec.water_volume_ml
+
+    def excess(d):
+        return optics.ntu(stock, d, water, scale, base or 0.0) - ntu
+    if not np.isfinite(ntu) or excess(0.0) > 0:
+        raise SpecError(f"{ntu} NTU is below the clean water's {excess(0.0) + ntu:.3g} NTU (or not finite)")
+    hi = 60.0
+    while excess(hi) < 0:
+        hi *= 2.0
+        if hi > 1e7:
+            raise SpecError(f"{ntu} NTU is out of reach of the scene's stock")
+    return float(brentq(excess, 0.0, hi, xtol=1e-9, rtol=1e-12))
+
+
 @functools.lru_cache(maxsize=16)
 def _phase_table(stock, dose_ml: float, water_ml: float, scale: float, grid_nm: tuple, n_mu: int) -> PhaseTable:
     """The emulsion's Mie matrix at this dose on the render grid (rows < 380 nm reuse 380 nm)."""

@@ -142,3 +142,9 @@ def view_rotation(view: str) -> np.ndarray:
     if view not in VIEWS:
         raise SpecError(f"unknown view '{view}' (views: {', '.join(VIEWS)})")
     return rotation_matrix(*VIEWS[view])
+
+
+def object_rotation(view: str, yaw_deg: float = 0.0, tilt_deg: float = 0.0) -> np.ndarray:
+    """The object's rotation about the tank centre: its pose (tilt about its x axis, then yaw about
+    its vertical axis) followed by the view's turn."""
+    return view_rotation(view) @ rotation_matrix("y", yaw_deg) @ rotation_matrix("x", tilt_deg)

@@ -18,6 +18,7 @@ import scipy.io
 from click.testing import CliRunner
 
 from simscatter.cli import main
+from simscatter.config import SpecError
 from simscatter.sweep import plan as P
 
 from conftest import QUICK
@@ -366,3 +367,34 @@ def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant):
     assert r.exit_code == 0, r.output
     report = (ev / "report.md").read_text()
     assert "oracle: skipped" not in report and "| Oracle | skipped |" not in report
+
+
+def test_pretrain_draws_pose_and_can_draw_turbidity_in_ntu(variant):
+    """Pose (yaw, tilt) is drawn in its ranges; with an NTU range each sample's dose is the one at
+    which the scene's turbidity curve reads the drawn NTU."""
+    from simscatter.config import load_scene
+    from simscatter.medium import coefficients, dose_for_ntu
+    objs = P.parse_objects("sphere", "resin")
+    plan = P.plan_pretrain(str(QUICK), objs, count=40, base_overrides={}, global_seed=4, ntu_range=(2.0, 15.0))
+    spec = load_scene(QUICK)
+    ntus = []
+    for j in plan.jobs:
+        ov = json.loads(j.extra)["sampled"]["scene_overrides"]
+        assert 0 <= ov["object.yaw_deg"] < 360 and -15 <= ov["object.tilt_deg"] <= 15
+        ntus.append(coefficients(spec, json.loads(j.extra)["sampled"]["dose_ml"]).ntu)
+    assert min(ntus) >= 2.0 - 1e-6 and max(ntus) <= 15.0 + 1e-6 and max(ntus) - min(ntus) > 8
+    assert dose_for_ntu(spec, coefficients(spec, 30.0).ntu) == pytest.approx(30.0, rel=1e-9)
+    with pytest.raises(SpecError, match="out of reach|below"):
+        dose_for_ntu(spec, -1.0)
+    r = CliRunner().invoke(main, ["pretrain", "--scene", str(QUICK), "--objects", "sphere", "--count", "1",
+                                  "--ntu-range", "5", "--out", "x"])
+    assert r.exit_code == 2 and "--ntu-range" in r.output
+
+
+def test_object_pose_turns_the_object_before_the_view():
+    from simscatter.shapes import object_rotation, rotation_matrix, view_rotation
+    assert np.allclose(object_rotation("left"), view_rotation("left"))
+    r = object_rotation("front", yaw_deg=90.0, tilt_deg=0.0)
+    assert np.allclose(r @ [1, 0, 0], [0, 0, -1])  # the object's +x turned away from the camera
+    assert np.allclose(object_rotation("top", 30.0, 10.0),
+                       view_rotation("top") @ rotation_matrix("y", 30.0) @ rotation_matrix("x", 10.0))

@@ -76,11 +76,12 @@ def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: 
     from ..render.groundtruth import trace
     from ..render.scene import camera_geometry, load_scene, place_object
     from ..render.stokes import render_stokes
-    from ..shapes import normalise, resolve, view_rotation
+    from ..shapes import normalise, object_rotation, resolve
 
     _variant.setup()
     mesh, _ = resolve(spec.object.shape, spec.source)
-    world = place_object(normalise(mesh, spec.object.size_m), view_rotation(view), spec.object.offset_m)
+    world = place_object(normalise(mesh, spec.object.size_m),
+                         object_rotation(view, spec.object.yaw_deg, spec.object.tilt_deg), spec.object.offset_m)
     turbid, clean = coefficients(spec, dose_ml), coefficients(spec, 0.0)
     cam = camera_geometry(spec)
     render_spec = spec

@@ -116,7 +116,10 @@ def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[s
     else:
         lines += [f"{d['count']} randomized samples, each with its clean reference (k = 0; the turbid one is "
                   f"k = 1), objects taken in turn. Drawn per sample from its own generator: the material "
-                  f"within its class ranges, the view, the dose uniformly in {d['dose_range_ml']} ml, object "
+                  f"within its class ranges, the view, "
+                  + (f"the turbidity uniformly in {d['ntu_range']} NTU (its dose from the scene's curve)"
+                     if "ntu_range" in d else f"the dose uniformly in {d['dose_range_ml']} ml")
+                  + ", the object's pose, texture class, "
                   f"scale and offset and lighting in {json.dumps(d['ranges'], sort_keys=True)}; recorded in "
                   "each sidecar under `sweep.sampled`.", ""]
     lines += ["Objects (material class, split):", ""]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -251,21 +252,28 @@ PRETRAIN_RANGES = {
     "radiance_scale": (0.6, 1.6),
     "ceiling_radiance_scale": (0.5, 1.5),
     "ceiling_height_m": (0.4, 0.9),
+    "yaw_deg": (0.0, 360.0),
+    "tilt_deg": (-15.0, 15.0),
 }
 
 #: texture classes and their shares of the real dataset (the paper's data analysis: 46/32/22 %)
 PRETRAIN_TEXTURE_LEVELS = {"dull": 0.46, "balanced": 0.32, "rich": 0.22}
 
 
-def draw_pretrain(rng: np.random.Generator, spec: SceneSpec, material, dose_range_ml) -> tuple[dict, dict, str, float]:
+def draw_pretrain(rng: np.random.Generator, spec: SceneSpec, material, dose_range_ml,
+                  dose_for_ntu=None) -> tuple[dict, dict, str, float]:
     """One pretraining sample's parameters from ``rng``: (scene overrides, material parameters,
-    view, dose_ml). The one place to add a parameter: draw new ones AFTER the existing draws, so
-    the values already drawn for a seed stay the same."""
+    view, dose_ml). With ``dose_for_ntu`` (a function NTU -> dose), ``dose_range_ml`` is an NTU
+    range: the turbidity is drawn uniformly and turned into its dose. The one place to add a
+    parameter: draw new ones AFTER the existing draws, so the values already drawn for a seed stay
+    the same."""
     r = PRETRAIN_RANGES
     mat = material.sample(rng)
     params = {k: getattr(mat, k) for k in sorted(material.ranges)}
     view = list(VIEWS)[int(rng.integers(len(VIEWS)))]
     dose = float(rng.uniform(*dose_range_ml))
+    if dose_for_ntu is not None:
+        dose = dose_for_ntu(dose)
     ovr = {
         "object.size_m": float(spec.object.size_m * rng.uniform(*r["size_scale"])),
         "object.offset_m": [float(spec.object.offset_m[i] + rng.uniform(*r["offset_m"])) for i in range(3)],
@@ -277,19 +285,29 @@ def draw_pretrain(rng: np.random.Generator, spec: SceneSpec, material, dose_rang
     levels, weights = zip(*PRETRAIN_TEXTURE_LEVELS.items())
     ovr["object.texture"] = levels[int(rng.choice(len(levels), p=np.asarray(weights) / sum(weights)))]
     ovr["object.texture_seed"] = int(rng.integers(0, 2**31 - 1))
+    ovr["object.yaw_deg"] = float(rng.uniform(*r["yaw_deg"]))
+    ovr["object.tilt_deg"] = float(rng.uniform(*r["tilt_deg"]))
     return ovr, params, view, dose
 
 
 def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, base_overrides: dict,
-                  global_seed: int, dose_range_ml=(5.0, 60.0), ratios=(8, 1, 1), truth: bool = False) -> Plan:
+                  global_seed: int, dose_range_ml=(5.0, 60.0), ratios=(8, 1, 1), truth: bool = False,
+                  ntu_range=None) -> Plan:
     """``count`` randomized samples (each with its clean reference), objects taken in turn; sample i's
-    parameters come from its own generator (seed, "pretrain", i), so any subset regenerates alike."""
+    parameters come from its own generator (seed, "pretrain", i), so any subset regenerates alike.
+    ``ntu_range`` (lo, hi) draws the turbidity uniformly in NTU instead of the dose in ml."""
     if count < 1:
         raise SpecError(f"--count = {count} must be >= 1")
-    lo, hi = dose_range_ml
+    lo, hi = ntu_range or dose_range_ml
+    what = "--ntu-range" if ntu_range else "--dose-range"
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-        raise SpecError(f"--dose-range = {lo:g},{hi:g} must be 0 < lo <= hi")
+        raise SpecError(f"{what} = {lo:g},{hi:g} must be 0 < lo <= hi")
     spec = load_scene(scene_path).with_overrides(base_overrides)
+    to_dose = None
+    if ntu_range:
+        from ..medium import dose_for_ntu
+        to_dose = functools.partial(dose_for_ntu, spec)
+        to_dose(hi)  # out of reach: bad input now, not a failed sample later
     width = max(5, len(str(count - 1)))
     jobs, splits_of = [], {}
     base_split = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
@@ -297,7 +315,7 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
         obj = objects[i % len(objects)]
         rng = rng_for(global_seed, "pretrain", i)
         mspec = load_material(obj.material)
-        ovr, params, view, dose = draw_pretrain(rng, spec, mspec, dose_range_ml)
+        ovr, params, view, dose = draw_pretrain(rng, spec, mspec, (lo, hi), to_dose)
         name = object_name(f"{obj.name}{i:0{width}d}")
         seed = derive_seed(global_seed, name, view, 0)
         ovr_all = dict(base_overrides, **{"object.shape": obj.shape, "object.material": obj.material,
@@ -307,7 +325,7 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
                  "seed_derivation": f"{SEED_DERIVATION}; object = this sample's name ({name}), k = 0 for both captures",
                  "parameters_rng": "numpy default_rng(SeedSequence([global_seed, sha256('pretrain') words, i]))",
                  "sampled": {"view": view, "dose_ml": dose, "scene_overrides": ovr, "material": params},
-                 "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()} | {"dose_ml": [lo, hi]},
+                 "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()} | {("ntu" if ntu_range else "dose_ml"): [lo, hi]},
                  "correlated_sampling": True,
                  "clean_and_ground_truth": "the k = 0 capture, rendered once with the same seed and reused"}
         jobs.append(Job(f"{name}_{view}", name, view, str(Path(scene_path).resolve()),
@@ -315,7 +333,7 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
                         samples, json.dumps(extra, sort_keys=True), truth))
         splits_of[name] = base_split[obj.name]
     desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "count": count,
-            "dose_range_ml": [lo, hi], "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()},
+            ("ntu_range" if ntu_range else "dose_range_ml"): [lo, hi], "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()},
             "objects": [dataclasses.asdict(o) for o in objects], "ratios": list(ratios),
             "split_by": "base object"}
     return Plan("pretrain", jobs, objects, splits_of, global_seed, desc)
