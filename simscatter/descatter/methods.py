@@ -193,8 +193,8 @@ def multiscale_retinex(images: np.ndarray, sigmas_px=RETINEX_SIGMAS_PX, referenc
 
 
 def oracle(images: np.ndarray, meta: dict) -> np.ndarray:
-    """J = (I - B) / t_object inside the mask from the simulator's truth maps, clipped to [0, 1];
-    the input unchanged off the mask (the truth defines B only in front of the object)."""
+    """J = (I - B) / t_object inside the mask from the simulator's truth maps, I - B off it, clipped
+    to [0, 1] (truth.oracle_restore)."""
     tr = meta.get("truth")
     if tr is None:
         raise MethodSkipped("no truth file for this sample (MuS-Polar3D_Truth/<name>.npz; "

@@ -168,14 +168,15 @@ def read_truth(path: str | Path) -> TruthMaps:
 
 
 def oracle_restore(images: np.ndarray, maps: TruthMaps, mask: np.ndarray, t_min: float = 1e-3) -> np.ndarray:
-    """(I - B) / t_object inside ``mask`` (clipped to [0, 1]), or (I - B) t_clean / t where the truth
-    has no ``t_object`` (the direct transmission only: it over-brightens behind forward scattering);
-    the input elsewhere."""
+    """(I - B) / t_object inside ``mask``, or (I - B) t_clean / t where the truth has no ``t_object``
+    (the direct transmission only: it over-brightens behind forward scattering); off the object
+    I - B: the true backscatter removed, the black backdrop's own transmission (not rendered) left
+    at 1. Clipped to [0, 1]."""
     imgs = np.asarray(images, np.float64)
     m = np.asarray(mask, bool) & maps.mask
     if maps.t_object is not None:
         gain = 1.0 / np.maximum(maps.t_object.astype(np.float64), t_min)
     else:
         gain = maps.t_clean / np.maximum(maps.t.astype(np.float64), t_min)
-    j = (imgs - maps.B) * gain[..., None]
-    return np.where(m[..., None], np.clip(j, 0.0, 1.0), imgs)
+    j = (imgs - maps.B) * np.where(m, gain, 1.0)[..., None]
+    return np.clip(j, 0.0, 1.0)
