@@ -99,9 +99,12 @@ class SpectralKernel:
     x_m: np.ndarray      # (n_x,) regular 0..x_max
     g11: np.ndarray      # (n_mu, n_x) [1/(m sr)]
     g12: np.ndarray
+    g33: np.ndarray | None = None   # with ``full=True``: s33, s34 too (polarized incident light)
+    g34: np.ndarray | None = None
 
     @classmethod
-    def build(cls, medium, response_wl_nm, response, x_max_m: float, n_x: int = X_NODES) -> "SpectralKernel":
+    def build(cls, medium, response_wl_nm, response, x_max_m: float, n_x: int = X_NODES,
+              full: bool = False) -> "SpectralKernel":
         table = medium.phase_table
         if table is None:
             raise ValueError("Eq. 1 needs a scattering medium with the Mie table (dose > 0, phase = 'mie')")
@@ -111,16 +114,16 @@ class SpectralKernel:
         grid, w = grid[keep], w[keep]
         sig_s = _interp_rows(wl, np.asarray(medium.sigma_s_per_m, float), grid)
         sig_t = _interp_rows(wl, np.asarray(medium.sigma_t_per_m, float), grid)
-        s = _interp_rows(np.asarray(table.wavelength_nm, float), np.asarray(table.s[..., :2]), grid)  # (n_l, n_mu, 2)
+        k = 4 if full else 2
+        s = _interp_rows(np.asarray(table.wavelength_nm, float), np.asarray(table.s[..., :k]), grid)  # (n_l, n_mu, k)
         x = np.linspace(0.0, float(x_max_m), int(n_x))
         att = np.exp(-np.outer(sig_t, x))                      # (n_l, n_x)
-        a = (w * sig_s)[:, None, None] * s                     # (n_l, n_mu, 2)
-        g11 = a[..., 0].T @ att                                 # (n_mu, n_x)
-        g12 = a[..., 1].T @ att
-        return cls(np.asarray(table.mu, float), x, g11, g12)
+        a = (w * sig_s)[:, None, None] * s                     # (n_l, n_mu, k)
+        g = [a[..., i].T @ att for i in range(k)]               # (n_mu, n_x) each
+        return cls(np.asarray(table.mu, float), x, *g)
 
     def __call__(self, mu: np.ndarray, x: np.ndarray):
-        """Bilinear lookup: (G11, G12) at (mu, x), same shapes."""
+        """Bilinear lookup: (G11, G12) at (mu, x), same shapes (G33, G34 too for a ``full`` kernel)."""
         n_mu, n_x = len(self.mu), len(self.x_m)
         fm = (np.clip(mu, -1.0, 1.0) + 1.0) * (0.5 * (n_mu - 1))
         im = np.minimum(fm.astype(np.int32), n_mu - 2)
@@ -133,12 +136,13 @@ class SpectralKernel:
         v0 = tab[k] * (1.0 - fx)[..., None] + tab[k + 1] * fx[..., None]
         v1 = tab[k + n_x] * (1.0 - fx)[..., None] + tab[k + n_x + 1] * fx[..., None]
         v = v0 + (v1 - v0) * fm[..., None]
-        return v[..., 0], v[..., 1]
+        return tuple(v[..., i] for i in range(v.shape[-1]))
 
     def _packed(self):
         p = self.__dict__.get("_tab")
         if p is None:
-            p = np.stack([self.g11.ravel(), self.g12.ravel()], axis=-1)
+            gs = [self.g11, self.g12] + ([self.g33, self.g34] if self.g33 is not None else [])
+            p = np.stack([g.ravel() for g in gs], axis=-1)
             object.__setattr__(self, "_tab", p)
         return p
 
@@ -175,6 +179,30 @@ def wall_mueller(cos_water, water_ior, glass_ior, air_ior):
     ts, tp = ts1 * ts2, tp1 * tp2
     k = (air_ior / water_ior) ** 2
     return k * 0.5 * (tp + ts), k * 0.5 * (tp - ts), k * np.sqrt(tp * ts)
+
+
+def _wall_basis(d_out, nz):
+    """The front wall's (p, s) basis for light leaving along d_out: s = n_wall x d_out, p = s x d_out."""
+    s_ax = np.cross(nz, d_out)
+    small = np.linalg.norm(s_ax, axis=-1) < 1e-9       # the ray along the wall normal: any plane
+    s_ax[small] = np.cross(d_out[small], [1.0, 0.0, 0.0])
+    s_ax = _unit(s_ax)
+    return s_ax, np.cross(s_ax, d_out)
+
+
+def _through_front_wall(S0, Sp, Up, d_out, s_ax, nz, up, water_ior, glass_ior, air_ior):
+    """Stokes (S0, Q, U) in the wall's (p, s) basis in the water -> (n, 3) S0, S1, S2 in the camera frame:
+    Fresnel transmission in (p, s), then the air direction and the camera's Stokes frame."""
+    cos_w = np.clip(np.sum(d_out * nz, axis=-1), 0.0, 1.0)
+    ma, mb, mc = wall_mueller(cos_w, water_ior, glass_ior, air_ior)
+    S0, Sp, Up = ma * S0 + mb * Sp, mb * S0 + ma * Sp, mc * Up
+    tang = d_out - cos_w[:, None] * nz
+    d_air = tang * (water_ior / air_ior)
+    d_air = d_air + np.sqrt(np.maximum(0.0, 1.0 - np.sum(d_air ** 2, -1)))[:, None] * nz
+    p_a = np.cross(s_ax, d_air)
+    x_cam = _unit(np.cross(-d_air, up))
+    c2, s2 = _cos_sin_2phi(d_air, p_a, x_cam)
+    return np.stack([S0, Sp * c2 + Up * s2, -Sp * s2 + Up * c2], axis=-1)
 
 
 def evaluate_point(los: LineOfSight, light: PointLight, kernel: SpectralKernel, *, water_ior: float,
@@ -214,32 +242,15 @@ def evaluate_point(los: LineOfSight, light: PointLight, kernel: SpectralKernel, 
         wgt = (wq[None, :] * L[:, None]) * (light.intensity_w_per_sr / r2)
         S0 = np.sum(g11 * wgt, axis=1)
         Q = np.sum(g12 * wgt, axis=1)
-        # the wall's (p, s) basis for the light leaving along d_out = -w: s = n_wall x d_out, p = s x d_out
         d_out = -w
-        s_ax = np.cross(nz, d_out)
-        small = np.linalg.norm(s_ax, axis=-1) < 1e-9       # the ray along the wall normal: any plane
-        s_ax[small] = np.cross(d_out[small], [1.0, 0.0, 0.0])
-        s_ax = _unit(s_ax)
-        p_w = np.cross(s_ax, d_out)
+        s_ax, p_w = _wall_basis(d_out, nz)
         na, nb = np.sum(v * s_ax, axis=-1), -np.sum(v * p_w, axis=-1)
         n2 = na * na + nb * nb
         c2 = np.divide(na * na - nb * nb, n2, out=np.ones_like(n2), where=n2 > 1e-24)
         s2 = np.divide(2.0 * na * nb, n2, out=np.zeros_like(n2), where=n2 > 1e-24)
         Sp, Up = -c2 * Q, -s2 * Q
-        # front wall: Fresnel transmission in (p, s), then the air direction and the camera frame
-        cos_w = np.clip(np.sum(d_out * nz, axis=-1), 0.0, 1.0)
-        ma, mb, mc = wall_mueller(cos_w, water_ior, glass_ior, air_ior)
-        S0, Sp, Up = ma * S0 + mb * Sp, mb * S0 + ma * Sp, mc * Up
-        tang = d_out - cos_w[:, None] * nz
-        d_air = tang * (water_ior / air_ior)
-        d_air = d_air + np.sqrt(np.maximum(0.0, 1.0 - np.sum(d_air ** 2, -1)))[:, None] * nz
-        p_a = np.cross(s_ax, d_air)
-        x_cam = _unit(np.cross(-d_air, up))
-        c2, s2 = _cos_sin_2phi(d_air, p_a, x_cam)
         idx = np.arange(sl.start, sl.stop)[ok]
-        out[idx, 0] = S0
-        out[idx, 1] = Sp * c2 + Up * s2
-        out[idx, 2] = -Sp * s2 + Up * c2
+        out[idx, :3] = _through_front_wall(S0, Sp, Up, d_out, s_ax, nz, up, water_ior, glass_ior, air_ior)
     out = np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
     return out.reshape(los.shape + (4,))
 
@@ -249,3 +260,275 @@ def dop(stokes: np.ndarray) -> np.ndarray:
     s0 = stokes[..., 0]
     lin = np.hypot(stokes[..., 1], stokes[..., 2])
     return np.divide(lin, s0, out=np.zeros_like(s0), where=s0 > 0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Eq. 1 for the rig's own lights: uniform environment, ceiling panel and backdrop outside the tank
+#
+# I_source of Eq. 1 becomes the incident Stokes radiance L_in(x, w) at each line-of-sight node x from
+# every direction w on the sphere, and b(theta) the full Mie matrix (Bohren & Huffman 1983, eq. 4.77):
+#
+#   S(pixel) = T_wall  integral_0^L ds  integral_4pi dw  sigma_s F(theta) exp(-sigma_t (s + R(x, w))) L_in(x, w),
+#
+# R = the in-water distance from x back to where the light entered the water (TIR legs included).
+# L_in is traced backwards from x along w to the inner wall it meets (a box: closed form). There the
+# glass slab is one incoherent interface water|glass|air with the slab's internal reflections summed
+# as a geometric series (per s and p power: T = T1 T2 / (1 - R1 R2), R = R1 + T1^2 R2 / (1 - R1 R2);
+# Fresnel's equations, Born & Wolf sect. 1.5.3; Snell's law n_w sin = n_g sin = n_a sin). Where the
+# light can leave (n_w sin theta_w < n_a) the outside radiance L_out seen along the exit ray enters
+# with T and the factor (n_w / n_a)^2 (L / n^2 invariant); the reflected part (weight R, or 1 under
+# total internal reflection) continues along the mirrored direction as a new branch, cut when its
+# weight falls below ``cut``. Directions whose every component is below cos(theta_c) are trapped by
+# TIR on all six faces and get no outside light at all.
+# Outside (air): the backdrop (its radiance tabulated on its plane, :class:`RigLights`), else the
+# environment, plus the ceiling panel where the exit ray crosses it (a null-BSDF emitter adds its
+# radiance to what lies behind it).
+
+WATER_DIR_NODES = 1024
+
+
+@dataclass(frozen=True)
+class RigLights:
+    """The rig's lights and tank geometry as the evaluator sees them (world frame, metres).
+
+    ``backdrop_radiance``: (n_y, n_x) S0 leaving the backdrop towards the tank, on the pixel centres of
+    a regular grid over [-backdrop_half_m, backdrop_half_m]^2 in (x, y), row 0 at +y. Treated as
+    unpolarized and independent of direction (measured along the normal: :func:`measure_backdrop`)."""
+    inner_half_m: tuple
+    wall_thickness_m: float
+    water_ior: float
+    glass_ior: float
+    air_ior: float
+    env_radiance: float
+    panel_radiance: float
+    panel_height_m: float
+    panel_half_m: float
+    backdrop_z_m: float
+    backdrop_half_m: float
+    backdrop_radiance: np.ndarray
+
+    def backdrop_lookup(self, x, y):
+        """Bilinear lookup of the backdrop table at world (x, y), clamped at the edge pixel centres."""
+        tab = np.asarray(self.backdrop_radiance, float)
+        ny, nx = tab.shape
+        h = self.backdrop_half_m
+        fx = np.clip((x + h) / (2 * h) * nx - 0.5, 0.0, nx - 1.0)
+        fy = np.clip((h - y) / (2 * h) * ny - 0.5, 0.0, ny - 1.0)
+        ix = np.minimum(fx.astype(np.int64), max(nx - 2, 0))
+        iy = np.minimum(fy.astype(np.int64), max(ny - 2, 0))
+        ax, ay = fx - ix, fy - iy
+        jx, jy = np.minimum(ix + 1, nx - 1), np.minimum(iy + 1, ny - 1)
+        top = tab[iy, ix] * (1 - ax) + tab[iy, jx] * ax
+        bot = tab[jy, ix] * (1 - ax) + tab[jy, jx] * ax
+        return top * (1 - ay) + bot * ay
+
+    def outside(self, p, d):
+        """Radiance seen from the outer glass face at ``p`` along the air direction ``d`` (unit)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_b = np.where(d[:, 2] < 0, (self.backdrop_z_m - p[:, 2]) / d[:, 2], np.inf)
+            t_p = np.where(d[:, 1] > 0, (self.panel_height_m - p[:, 1]) / d[:, 1], np.inf)
+        hit_b = np.isfinite(t_b)
+        tb = np.where(hit_b, t_b, 0.0)
+        bx, by = p[:, 0] + tb * d[:, 0], p[:, 1] + tb * d[:, 1]
+        hit_b &= (np.abs(bx) <= self.backdrop_half_m) & (np.abs(by) <= self.backdrop_half_m)
+        L = np.where(hit_b, self.backdrop_lookup(bx, by), self.env_radiance)
+        if self.panel_radiance > 0:
+            hit_p = np.isfinite(t_p) & (t_p < np.where(hit_b, t_b, np.inf))
+            tp = np.where(hit_p, t_p, 0.0)
+            px, pz = p[:, 0] + tp * d[:, 0], p[:, 2] + tp * d[:, 2]
+            hit_p &= (np.abs(px) <= self.panel_half_m) & (np.abs(pz) <= self.panel_half_m)
+            L = L + np.where(hit_p, self.panel_radiance, 0.0)
+        return L
+
+
+def _fresnel_amplitudes(cos_i, n_i, n_t):
+    """Complex Fresnel amplitudes (r_s, r_p) and cos of the refracted angle (complex beyond the critical
+    angle), r_p with the sign that makes the Jones matrix diag(r_s, r_p) in the bases x = s,
+    y = d x s on both sides (r_p = -r_s at normal incidence)."""
+    sin_t2 = (n_i / n_t) ** 2 * (1.0 - cos_i ** 2)
+    cos_t = np.sqrt((1.0 - sin_t2).astype(complex))
+    cos_t = np.where(cos_t.imag < 0, -cos_t, cos_t)
+    rs = (n_i * cos_i - n_t * cos_t) / (n_i * cos_i + n_t * cos_t)
+    rp = (n_t * cos_i - n_i * cos_t) / (n_t * cos_i + n_i * cos_t)
+    return rs, rp, cos_t
+
+
+def slab_fresnel(cos_w, water_ior, glass_ior, air_ior):
+    """The wall as seen from the water at cos(angle) ``cos_w``: power transmittances (T_s, T_p) into the
+    air, the reflection's (R_s, R_p) and complex z = the U/V block's r_s r_p^* (incoherent sums over the
+    slab's internal reflections), and a TIR mask. T = 0 and R = 1 under total internal reflection."""
+    r1s, r1p, cos_g = _fresnel_amplitudes(cos_w, water_ior, glass_ior)
+    cg = np.real(cos_g)
+    r2s, r2p, _ = _fresnel_amplitudes(cg, glass_ior, air_ior)
+    R1s, R1p = np.abs(r1s) ** 2, np.abs(r1p) ** 2
+    R2s, R2p = np.abs(r2s) ** 2, np.abs(r2p) ** 2
+    tir = (water_ior / air_ior) ** 2 * (1.0 - cos_w ** 2) >= 1.0
+    R2s, R2p = np.where(tir, 1.0, R2s), np.where(tir, 1.0, R2p)
+    T1s, T1p = 1.0 - R1s, 1.0 - R1p
+    Ts = np.where(tir, 0.0, T1s * (1.0 - R2s) / (1.0 - R1s * R2s))
+    Tp = np.where(tir, 0.0, T1p * (1.0 - R2p) / (1.0 - R1p * R2p))
+    Rs = R1s + T1s * T1s * R2s / (1.0 - R1s * R2s)
+    Rp = R1p + T1p * T1p * R2p / (1.0 - R1p * R2p)
+    z1 = r1s * np.conj(r1p)
+    z2 = r2s * np.conj(r2p)
+    z = z1 + T1s * T1p * z2 / (1.0 - z1 * z2)
+    return Ts, Tp, Rs, Rp, z, tir, cg
+
+
+def _perp_axis(n, d):
+    """unit(n x d), with a fallback perpendicular to d where n is parallel to d."""
+    a = np.cross(n, d)
+    bad = np.linalg.norm(a, axis=-1) < 1e-9
+    if np.any(bad):
+        alt = np.where(np.abs(d[bad, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        a[bad] = np.cross(alt, d[bad])
+    return _unit(a)
+
+
+def _rotate_columns(P, c, s):
+    """P @ R(c, s), R = [[1,0,0,0],[0,c,s,0],[0,-s,c,0],[0,0,0,1]] (Stokes basis rotation)."""
+    p1, p2 = P[:, :, 1].copy(), P[:, :, 2]
+    P[:, :, 1] = c[:, None] * p1 - s[:, None] * p2
+    P[:, :, 2] = s[:, None] * p1 + c[:, None] * p2
+    return P
+
+
+def incident_stokes(x, w, x_axis, lights: RigLights, *, cut: float = 1e-3, max_faces: int = 12):
+    """L_in(x, w) traced backwards: leaves (owner, R_m, stokes[4]) with the Stokes vector of the light
+    arriving at x along -w in the basis (x_axis, (-w) x x_axis), and R_m its in-water distance.
+    Every branch reaching the air is one leaf (the attenuation is applied by the caller, per leaf,
+    because it is spectral)."""
+    h = np.asarray(lights.inner_half_m, float)
+    nw, ng, na = lights.water_ior, lights.glass_ior, lights.air_ior
+    m = len(x)
+    owner = np.arange(m)
+    pos, dirw, e = x.copy(), w.copy(), x_axis.copy()
+    dist = np.zeros(m)
+    P = np.zeros((m, 4, 4))
+    P[:, 0, 0] = P[:, 1, 1] = P[:, 2, 2] = P[:, 3, 3] = 1.0
+    cos_crit = np.sqrt(max(0.0, 1.0 - (na / nw) ** 2))
+    keep = np.max(np.abs(dirw), axis=1) > cos_crit          # the rest is trapped by TIR on all faces
+    out_o, out_r, out_s = [], [], []
+    for _ in range(max_faces):
+        owner, pos, dirw, e, dist, P = owner[keep], pos[keep], dirw[keep], e[keep], dist[keep], P[keep]
+        if not len(owner):
+            break
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tt = np.where(dirw != 0, (np.sign(dirw) * h - pos) / dirw, np.inf)
+        ax = np.argmin(tt, axis=1)
+        rows = np.arange(len(owner))
+        t_hit = np.maximum(tt[rows, ax], 0.0)
+        q = pos + t_hit[:, None] * dirw
+        dist = dist + t_hit
+        nrm = np.zeros_like(dirw)
+        nrm[rows, ax] = np.sign(dirw[rows, ax])                 # outward normal of the face hit
+        cos_w = np.abs(dirw[rows, ax])
+        d = -dirw                                                # the light's direction, towards x
+        s_ax = _perp_axis(nrm, d)
+        c2, s2 = _cos_sin_2phi(d, s_ax, e)
+        P = _rotate_columns(P, c2, s2)                           # now P takes s-basis Stokes to x's
+        Ts, Tp, Rs, Rp, z, tir, cos_g = slab_fresnel(cos_w, nw, ng, na)
+        tr = ~tir
+        if np.any(tr):
+            # the exit ray: through the glass (lateral shift) into the air (Snell)
+            tang = dirw[tr] - cos_w[tr, None] * nrm[tr]
+            cg = cos_g[tr]
+            p_out = q[tr] + (tang * (nw / ng) + cg[:, None] * nrm[tr]) * (lights.wall_thickness_m / cg)[:, None]
+            d_air = tang * (nw / na)
+            d_air = d_air + np.sqrt(np.maximum(0.0, 1.0 - np.sum(d_air ** 2, -1)))[:, None] * nrm[tr]
+            L = lights.outside(p_out, d_air) * (nw / na) ** 2
+            a, b = 0.5 * (Ts[tr] + Tp[tr]) * L, 0.5 * (Ts[tr] - Tp[tr]) * L
+            out_o.append(owner[tr])
+            out_r.append(dist[tr])
+            out_s.append(P[tr][:, :, 0] * a[:, None] + P[tr][:, :, 1] * b[:, None])
+        # the reflected branch (Q = I_s - I_p in the s basis): P @ M_R
+        ar, br = 0.5 * (Rs + Rp), 0.5 * (Rs - Rp)
+        p0, p1, p2, p3 = (P[:, :, k].copy() for k in range(4))
+        P[:, :, 0] = ar[:, None] * p0 + br[:, None] * p1
+        P[:, :, 1] = br[:, None] * p0 + ar[:, None] * p1
+        P[:, :, 2] = z.real[:, None] * p2 - z.imag[:, None] * p3
+        P[:, :, 3] = z.imag[:, None] * p2 + z.real[:, None] * p3
+        dirw = dirw.copy()
+        dirw[rows, ax] = -dirw[rows, ax]                         # mirrored about the face
+        pos, e = q, s_ax
+        keep = np.hypot(P[:, 0, 0], P[:, 0, 1]) > cut
+    if not out_o:
+        return np.zeros(0, int), np.zeros(0), np.zeros((0, 4))
+    return np.concatenate(out_o), np.concatenate(out_r), np.concatenate(out_s)
+
+
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """n nearly uniform unit vectors (the Fibonacci lattice, equal solid angle 4 pi / n each)."""
+    i = np.arange(int(n)) + 0.5
+    mu = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + np.sqrt(5.0)) * i
+    r = np.sqrt(1.0 - mu * mu)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), mu], axis=-1)
+
+
+def _random_rotations(rng, n):
+    """n uniformly random rotation matrices (unit quaternions, Shoemake 1992)."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], axis=1)
+
+
+def evaluate_rig(los: LineOfSight, lights: RigLights, kernel: SpectralKernel, *, camera_up=(0.0, 1.0, 0.0),
+                 wall_normal=(0.0, 0.0, 1.0), nodes: int = 8, n_dirs: int = WATER_DIR_NODES, seed: int = 0,
+                 cut: float = 1e-3, chunk_rays: int = 1 << 17) -> np.ndarray:
+    """Eq. 1 with the rig's own lights: (H, W, 4) grayscale S0, S1, S2, S3 (= 0) in the camera frame.
+
+    ``kernel`` must be ``full`` (s33, s34: the incident light is polarized by the walls) with x_m
+    reaching the longest branch kept. Quadrature: ``nodes`` Gauss-Legendre nodes along each line of
+    sight, and at each node ``n_dirs`` Fibonacci-lattice directions (4 pi / n_dirs sr each) under a
+    random rotation per node (so the panel's and backdrop's edges do not alias across nodes)."""
+    if kernel.g33 is None:
+        raise ValueError("evaluate_rig needs a full kernel (SpectralKernel.build(..., full=True))")
+    n_pix = los.path_m.size
+    out = np.zeros((n_pix, 4))
+    t, wq = np.polynomial.legendre.leggauss(int(nodes))
+    t, wq = 0.5 * (t + 1.0), 0.5 * wq
+    base = fibonacci_sphere(n_dirs)
+    d_omega = 4.0 * np.pi / len(base)
+    nz = np.asarray(wall_normal, float)
+    up = np.asarray(camera_up, float)
+    rng = np.random.default_rng(seed)
+    pix = np.flatnonzero(los.path_m > 0)
+    pair_pix = np.repeat(pix, len(t))                      # (pixel, node) pairs
+    pair_s = los.path_m[pair_pix] * np.tile(t, len(pix))
+    pair_w = los.path_m[pair_pix] * np.tile(wq, len(pix)) * d_omega
+    acc = np.zeros((n_pix, 3))                              # S0, Q, U in the wall's (p, s) basis
+    step = max(1, int(chunk_rays) // len(base))
+    for a in range(0, len(pair_pix), step):
+        pp, ps, pw = pair_pix[a:a + step], pair_s[a:a + step], pair_w[a:a + step]
+        n_p = len(pp)
+        dirs = np.einsum("pij,kj->pki", _random_rotations(rng, n_p), base).reshape(-1, 3)
+        ray_pair = np.repeat(np.arange(n_p), len(base))
+        los_d = los.dir[pp][ray_pair]
+        xpos = los.entry_m[pp][ray_pair] + ps[ray_pair, None] * los_d
+        d_in, d_out = -dirs, -los_d
+        mu = np.clip(np.sum(d_in * d_out, -1), -1.0, 1.0)
+        n_sc = _perp_axis(d_in, d_out)                     # scattering plane normal d_in x d_out
+        x_in, x_out = np.cross(n_sc, d_in), np.cross(n_sc, d_out)
+        s_ax, p_w = _wall_basis(d_out, nz)
+        c_o, s_o = _cos_sin_2phi(d_out, x_out, p_w)
+        own, r_m, S = incident_stokes(xpos, dirs, x_in, lights, cut=cut)
+        g11, g12, g33, g34 = kernel(mu[own], ps[ray_pair[own]] + r_m)
+        I = g11 * S[:, 0] + g12 * S[:, 1]
+        Q = g12 * S[:, 0] + g11 * S[:, 1]
+        U = g33 * S[:, 2] + g34 * S[:, 3]
+        c, s = c_o[own], s_o[own]
+        wgt = pw[ray_pair[own]]
+        tgt = pp[ray_pair[own]]
+        acc[:, 0] += np.bincount(tgt, I * wgt, n_pix)
+        acc[:, 1] += np.bincount(tgt, (c * Q + s * U) * wgt, n_pix)
+        acc[:, 2] += np.bincount(tgt, (-s * Q + c * U) * wgt, n_pix)
+    d_out = -los.dir[pix]
+    s_ax, _ = _wall_basis(d_out, nz)
+    out[pix, :3] = _through_front_wall(acc[pix, 0], acc[pix, 1], acc[pix, 2], d_out, s_ax, nz, up,
+                                       lights.water_ior, lights.glass_ior, lights.air_ior)
+    out = np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
+    return out.reshape(los.shape + (4,))
