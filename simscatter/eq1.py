@@ -285,6 +285,7 @@ def dop(stokes: np.ndarray) -> np.ndarray:
 # radiance to what lies behind it).
 
 WATER_DIR_NODES = 1024
+CAP_FRACTION = 0.4
 
 
 @dataclass(frozen=True)
@@ -393,7 +394,7 @@ def _rotate_columns(P, c, s):
     return P
 
 
-def incident_stokes(x, w, x_axis, lights: RigLights, *, cut: float = 1e-3, max_faces: int = 12):
+def incident_stokes(x, w, x_axis, lights: RigLights, *, cut: float = 5e-3, max_faces: int = 12):
     """L_in(x, w) traced backwards: leaves (owner, R_m, stokes[4]) with the Stokes vector of the light
     arriving at x along -w in the basis (x_axis, (-w) x x_axis), and R_m its in-water distance.
     Every branch reaching the air is one leaf (the attenuation is applied by the caller, per leaf,
@@ -440,7 +441,7 @@ def incident_stokes(x, w, x_axis, lights: RigLights, *, cut: float = 1e-3, max_f
             a, b = 0.5 * (Ts[tr] + Tp[tr]) * L, 0.5 * (Ts[tr] - Tp[tr]) * L
             out_o.append(owner[tr])
             out_r.append(dist[tr])
-            out_s.append(P[tr][:, :, 0] * a[:, None] + P[tr][:, :, 1] * b[:, None])
+            out_s.append(P[tr, :, 0] * a[:, None] + P[tr, :, 1] * b[:, None])
         # the reflected branch (Q = I_s - I_p in the s basis): P @ M_R
         ar, br = 0.5 * (Rs + Rp), 0.5 * (Rs - Rp)
         p0, p1, p2, p3 = (P[:, :, k].copy() for k in range(4))
@@ -457,56 +458,64 @@ def incident_stokes(x, w, x_axis, lights: RigLights, *, cut: float = 1e-3, max_f
     return np.concatenate(out_o), np.concatenate(out_r), np.concatenate(out_s)
 
 
-def fibonacci_sphere(n: int) -> np.ndarray:
-    """n nearly uniform unit vectors (the Fibonacci lattice, equal solid angle 4 pi / n each)."""
-    i = np.arange(int(n)) + 0.5
-    mu = 1.0 - 2.0 * i / n
-    phi = np.pi * (1.0 + np.sqrt(5.0)) * i
-    r = np.sqrt(1.0 - mu * mu)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), mu], axis=-1)
+def direction_strata(n_dirs: int, cos_split: float, cap_fraction: float = CAP_FRACTION):
+    """Two strata of the sphere about +y: the cap mu_y > ``cos_split`` (the directions that can leave
+    through the top wall towards the ceiling panel) and the rest, with ``cap_fraction`` of the
+    directions in the cap. Returns [(mu_lo, mu_hi, n), ...]; each stratum is covered by a Fibonacci
+    lattice, d_omega = 2 pi (mu_hi - mu_lo) / n per direction."""
+    n_cap = max(1, int(round(n_dirs * cap_fraction)))
+    return [(float(cos_split), 1.0, n_cap), (-1.0, float(cos_split), max(1, int(n_dirs) - n_cap))]
 
 
-def _random_rotations(rng, n):
-    """n uniformly random rotation matrices (unit quaternions, Shoemake 1992)."""
-    q = rng.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], axis=1)
+def _lattice(strata, offsets):
+    """Directions (n_p, n, 3) and solid angles (n,) of the strata's Fibonacci lattices, each pair
+    with its own random shift (u1, u2) of the lattice (Cranley-Patterson rotation: unbiased)."""
+    golden = 0.5 * (np.sqrt(5.0) - 1.0)
+    dirs, dom = [], []
+    for lo, hi, n in strata:
+        i = np.arange(n)
+        mu = lo + (hi - lo) * ((i[None, :] + offsets[:, :1]) / n)
+        phi = 2.0 * np.pi * ((i[None, :] * golden + offsets[:, 1:2]) % 1.0)
+        r = np.sqrt(np.maximum(0.0, 1.0 - mu * mu))
+        dirs.append(np.stack([r * np.cos(phi), mu, r * np.sin(phi)], axis=-1))
+        dom.append(np.full(n, 2.0 * np.pi * (hi - lo) / n))
+    return np.concatenate(dirs, axis=1), np.concatenate(dom)
 
 
 def evaluate_rig(los: LineOfSight, lights: RigLights, kernel: SpectralKernel, *, camera_up=(0.0, 1.0, 0.0),
                  wall_normal=(0.0, 0.0, 1.0), nodes: int = 8, n_dirs: int = WATER_DIR_NODES, seed: int = 0,
-                 cut: float = 1e-3, chunk_rays: int = 1 << 17) -> np.ndarray:
+                 cut: float = 5e-3, chunk_rays: int = 1 << 16) -> np.ndarray:
     """Eq. 1 with the rig's own lights: (H, W, 4) grayscale S0, S1, S2, S3 (= 0) in the camera frame.
 
     ``kernel`` must be ``full`` (s33, s34: the incident light is polarized by the walls) with x_m
     reaching the longest branch kept. Quadrature: ``nodes`` Gauss-Legendre nodes along each line of
-    sight, and at each node ``n_dirs`` Fibonacci-lattice directions (4 pi / n_dirs sr each) under a
-    random rotation per node (so the panel's and backdrop's edges do not alias across nodes)."""
+    sight, and at each node ``n_dirs`` directions in two strata (:func:`direction_strata`: the cap
+    that sees the ceiling panel gets more), each a Fibonacci lattice with a random shift per node
+    (so the panel's and backdrop's edges do not alias across nodes and pixels)."""
     if kernel.g33 is None:
         raise ValueError("evaluate_rig needs a full kernel (SpectralKernel.build(..., full=True))")
     n_pix = los.path_m.size
     out = np.zeros((n_pix, 4))
     t, wq = np.polynomial.legendre.leggauss(int(nodes))
     t, wq = 0.5 * (t + 1.0), 0.5 * wq
-    base = fibonacci_sphere(n_dirs)
-    d_omega = 4.0 * np.pi / len(base)
+    strata = direction_strata(n_dirs, np.sqrt(max(0.0, 1.0 - (lights.air_ior / lights.water_ior) ** 2)))
+    n_d = sum(k for _, _, k in strata)
     nz = np.asarray(wall_normal, float)
     up = np.asarray(camera_up, float)
     rng = np.random.default_rng(seed)
     pix = np.flatnonzero(los.path_m > 0)
     pair_pix = np.repeat(pix, len(t))                      # (pixel, node) pairs
     pair_s = los.path_m[pair_pix] * np.tile(t, len(pix))
-    pair_w = los.path_m[pair_pix] * np.tile(wq, len(pix)) * d_omega
+    pair_w = los.path_m[pair_pix] * np.tile(wq, len(pix))
     acc = np.zeros((n_pix, 3))                              # S0, Q, U in the wall's (p, s) basis
-    step = max(1, int(chunk_rays) // len(base))
+    step = max(1, int(chunk_rays) // n_d)
     for a in range(0, len(pair_pix), step):
         pp, ps, pw = pair_pix[a:a + step], pair_s[a:a + step], pair_w[a:a + step]
         n_p = len(pp)
-        dirs = np.einsum("pij,kj->pki", _random_rotations(rng, n_p), base).reshape(-1, 3)
-        ray_pair = np.repeat(np.arange(n_p), len(base))
+        dirs, d_omega = _lattice(strata, rng.random((n_p, 2)))
+        dirs = dirs.reshape(-1, 3)
+        ray_pair = np.repeat(np.arange(n_p), n_d)
+        ray_dom = np.tile(d_omega, n_p)
         los_d = los.dir[pp][ray_pair]
         xpos = los.entry_m[pp][ray_pair] + ps[ray_pair, None] * los_d
         d_in, d_out = -dirs, -los_d
@@ -521,7 +530,7 @@ def evaluate_rig(los: LineOfSight, lights: RigLights, kernel: SpectralKernel, *,
         Q = g12 * S[:, 0] + g11 * S[:, 1]
         U = g33 * S[:, 2] + g34 * S[:, 3]
         c, s = c_o[own], s_o[own]
-        wgt = pw[ray_pair[own]]
+        wgt = pw[ray_pair[own]] * ray_dom[own]
         tgt = pp[ray_pair[own]]
         acc[:, 0] += np.bincount(tgt, I * wgt, n_pix)
         acc[:, 1] += np.bincount(tgt, (c * Q + s * U) * wgt, n_pix)

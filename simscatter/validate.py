@@ -25,6 +25,7 @@ tank): only the point light in the water is evaluated.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -44,6 +45,12 @@ LIGHT_FRACTION = (0.6, 0.8667, 0.5333)
 SIGNAL_FRACTION = 0.25
 MAX_REL_SE = 0.05
 PANEL_RADIANCE = 10.0
+#: the rig-lights comparison: the backdrop table's size and samples, the longest in-water light path
+#: the kernel tabulates (branches beyond are clamped: exp(-sigma_t 4 m) < 1% at 10 ml) and its nodes
+BACKDROP_PX = 48
+BACKDROP_SPP = 512
+RIG_X_MAX_M = 4.0
+RIG_X_NODES = 1025
 DUMMY_OBJECT = {"type": "sphere", "radius": 1e-4, "center": [0.0, -10.0, 0.0]}  # far below: no effect
 
 
@@ -69,6 +76,14 @@ class Settings:
     sk_width_px: int = 96         # Schechner-Karpel check: a capture with the rig's own lights
     sk_height_px: int = 80
     sk_spp: int = 256
+    rig_width_px: int = 48        # Eq. 1 with the rig's lights against simscatter_single
+    rig_height_px: int = 40
+    rig_spp: int = 2048           # per seed (n_seeds seeds)
+    rig_supersample: int = 1
+    rig_nodes: int = 6
+    rig_dirs: int = 512
+    rig_backdrop_px: int = BACKDROP_PX
+    rig_backdrop_spp: int = BACKDROP_SPP
 
 
 def _setup():
@@ -221,6 +236,159 @@ def compare_dose(spec, dose_ml: float, light, st: Settings) -> DoseResult:
         render_single_s=t_single, render_full_s=t_full, eq1_s=t_eq1,
         maps={"eq1": E, "single": R, "full": F, "se": se, "mask": mask, "rel": rel,
               "dop_eq1": dop_e, "dop_single": dop_r, "dop_full": eq1.dop(F), "excess": excess})
+
+
+# ----------------------------------------------------------------------------------------------
+# Eq. 1 with the rig's own lights (environment, ceiling panel, backdrop outside the tank)
+
+def _backdrop_geometry(spec):
+    hi = 0.5 * np.array([spec.tank.inner_width_m, spec.tank.inner_height_m, spec.tank.inner_depth_m])
+    ho = hi + spec.tank.wall_thickness_m
+    return -(ho[2] + spec.backdrop.gap_m), 4.0 * float(ho.max()) + 2.0 * spec.backdrop.gap_m
+
+
+def measure_backdrop(spec, medium, n_px: int = BACKDROP_PX, spp: int = BACKDROP_SPP, seed: int = 1) -> np.ndarray:
+    """The backdrop's outgoing radiance (S0) towards +z, rendered with an orthographic camera between
+    the tank and the backdrop: (n_px, n_px) on the pixel centres over the backdrop, row 0 at +y.
+
+    The rig's lights, volpath with unlimited depth, and water that only absorbs (albedo 0, the dose's
+    sigma_t): so the light reaching the backdrop through the tank has not scattered, as single
+    scattering requires of every light path it counts. Approximations (shared by Eq. 1 and the
+    reference render): the backdrop's radiance is taken as unpolarized and the same in every
+    direction (its pplastic lobe is broad, alpha 0.6), as measured along the normal."""
+    import mitsuba as mi
+    from .render import scene as sc
+    d = _base_dict(spec, medium, spp)
+    full = sc.scene_dict(spec, __import__("simscatter.materials", fromlist=["load_material"]).load_material(
+        spec.object.material), medium, spp=spp)
+    for k in ("environment", "ceiling"):
+        if k in full:
+            d[k] = full[k]
+    interior = d[sc.WATER_ID]["interior"]
+    interior["albedo"] = sc._spectrum(0.0)
+    interior["phase"] = {"type": "isotropic"}
+    z_b, half = _backdrop_geometry(spec)
+    T = mi.ScalarTransform4f
+    d["sensor"] = {"type": "orthographic", "near_clip": 1e-4, "far_clip": 10.0,
+                   "to_world": T().look_at(origin=[0.0, 0.0, z_b + 0.5 * spec.backdrop.gap_m], target=[0.0, 0.0, -1.0],
+                                           up=[0.0, 1.0, 0.0]) @ T().scale([half, half, 1.0]),
+                   "film": {"type": "hdrfilm", "width": int(n_px), "height": int(n_px), "rfilter": {"type": "box"},
+                            "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": int(spp)}}
+    from .render.stokes import render_stokes
+    img = render_stokes(mi.load_dict(d), seed, spp)
+    return np.maximum(img[..., 0], 0.0)
+
+
+def rig_lights(spec, backdrop_radiance) -> "eq1.RigLights":
+    from .render import scene as sc
+    z_b, half = _backdrop_geometry(spec)
+    lit, tank = spec.lighting, spec.tank
+    return eq1.RigLights(
+        inner_half_m=(0.5 * tank.inner_width_m, 0.5 * tank.inner_height_m, 0.5 * tank.inner_depth_m),
+        wall_thickness_m=tank.wall_thickness_m, water_ior=tank.water_ior, glass_ior=tank.glass_ior,
+        air_ior=sc.AIR_IOR, env_radiance=lit.radiance, panel_radiance=lit.ceiling_radiance,
+        panel_height_m=lit.ceiling_height_m, panel_half_m=0.5 * lit.ceiling_size_m,
+        backdrop_z_m=z_b, backdrop_half_m=half, backdrop_radiance=np.asarray(backdrop_radiance, float))
+
+
+def rig_scene(spec, medium, backdrop_radiance, spp: int):
+    """The object-free tank with the rig's own lights, rendered by ``simscatter_single`` (exactly one
+    scattering event; the backdrop's radiance from the table)."""
+    import mitsuba as mi
+    from .materials import load_material
+    from .render import scene as sc
+    from .render import sensor, single
+    single.register()
+    d = sc.scene_dict(spec, load_material(spec.object.material), medium, spp=spp)
+    d[sc.OBJECT_ID] = dict(DUMMY_OBJECT)
+    rwl, rr = sensor.load_response(spec.camera.spectral_response, Path(spec.source).parent if spec.source else None)
+    _, half = _backdrop_geometry(spec)
+    d["integrator"] = sensor.integrator_dict(single.integrator_dict("rig", backdrop_radiance, half), rwl, rr)
+    d["sensor"]["sampler"]["type"] = "independent"
+    return mi.load_dict(d)
+
+
+def rig_kernel(spec, medium, x_max_m: float = RIG_X_MAX_M):
+    from .render import sensor
+    rwl, rr = sensor.load_response(spec.camera.spectral_response, Path(spec.source).parent if spec.source else None)
+    return eq1.SpectralKernel.build(medium, rwl, rr, x_max_m=x_max_m, n_x=RIG_X_NODES, full=True)
+
+
+def eq1_rig_frame(spec, medium, lights, supersample: int = 1, nodes: int = 8, n_dirs: int = eq1.WATER_DIR_NODES,
+                  seed: int = 0, los=None, kernel=None) -> np.ndarray:
+    """Eq. 1 with the rig's lights for ``spec``'s camera: (H, W, 4), supersample^2 rays per pixel."""
+    from .render import scene as sc
+    los = los or line_of_sight(spec, medium, supersample)
+    kernel = kernel or rig_kernel(spec, medium)
+    S = eq1.evaluate_rig(los, lights, kernel, camera_up=sc.camera_geometry(spec).up, nodes=nodes, n_dirs=n_dirs,
+                         seed=seed)
+    H, W = spec.height_px, spec.width_px
+    k = los.shape[0] // H
+    return S.reshape(H, k, W, k, 4).mean(axis=(1, 3))
+
+
+@dataclass
+class RigDoseResult:
+    dose_ml: float
+    sigma_t_550_per_m: float
+    n_pixels: int
+    mean_rel_err: float
+    p95_rel_err: float
+    noise_mean_rel_err: float
+    bias: float                   # sum render / sum Eq. 1 - 1 over the pixels
+    dop_eq1: float
+    dop_render: float
+    dop_diff: float
+    backdrop_share: float         # Eq. 1's S0 from light off the backdrop / total (frame)
+    panel_share: float            # ... from the ceiling panel
+    eq1_s: float
+    render_s: float
+    maps: dict = field(default_factory=dict, repr=False)
+
+
+def compare_rig_dose(spec, dose_ml: float, st: Settings, shares: bool = True) -> RigDoseResult:
+    """Eq. 1 with the rig's lights against the ``simscatter_single`` render, one dose."""
+    from .medium import coefficients
+    spec = _sized(spec, st.rig_width_px, st.rig_height_px)
+    med = coefficients(spec, dose_ml)
+    table = measure_backdrop(spec, med, st.rig_backdrop_px, st.rig_backdrop_spp, st.seed)
+    lights = rig_lights(spec, table)
+    los = line_of_sight(spec, med, st.rig_supersample)
+    kernel = rig_kernel(spec, med)
+    t0 = time.perf_counter()
+    E = eq1_rig_frame(spec, med, lights, st.rig_supersample, st.rig_nodes, st.rig_dirs, st.seed, los, kernel)
+    t_eq1 = time.perf_counter() - t0
+    share_b = share_p = float("nan")
+    if shares:   # frame sums only: half the quadrature is plenty
+        q = (st.rig_supersample, max(2, st.rig_nodes // 2), max(64, st.rig_dirs // 2), st.seed, los, kernel)
+        base = eq1_rig_frame(spec, med, lights, *q)[..., 0].sum()
+        no_b = eq1_rig_frame(spec, med, dataclasses.replace(lights, backdrop_radiance=np.zeros_like(table)), *q)
+        no_p = eq1_rig_frame(spec, med, dataclasses.replace(lights, panel_radiance=0.0), *q)
+        share_b = float(1.0 - no_b[..., 0].sum() / base)
+        share_p = float(1.0 - no_p[..., 0].sum() / base)
+    seeds = [st.seed + 1000 * i for i in range(st.n_seeds)]
+    scene = rig_scene(spec, med, table, st.rig_spp)
+    t0 = time.perf_counter()
+    R, se = render_mean_se(scene, seeds, st.rig_spp)
+    t_r = time.perf_counter() - t0
+    del scene
+    e0, r0 = E[..., 0], R[..., 0]
+    rel_se = np.divide(se[..., 0], r0, out=np.full_like(r0, np.inf), where=r0 > 0)
+    mask = (e0 > SIGNAL_FRACTION * np.median(e0)) & (rel_se < MAX_REL_SE) & (e0 > 0)
+    rel = np.divide(r0 - e0, e0, out=np.zeros_like(e0), where=e0 > 0)
+    a = np.abs(rel[mask])
+    return RigDoseResult(
+        dose_ml=float(dose_ml), sigma_t_550_per_m=med.at("sigma_s_per_m", 550.0) + med.at("sigma_a_per_m", 550.0),
+        n_pixels=int(mask.sum()),
+        mean_rel_err=float(a.mean()) if a.size else float("nan"),
+        p95_rel_err=float(np.percentile(a, 95)) if a.size else float("nan"),
+        noise_mean_rel_err=float(np.sqrt(2 / np.pi) * np.sqrt(np.mean(rel_se[mask] ** 2))) if a.size else float("nan"),
+        bias=float(r0[mask].sum() / e0[mask].sum() - 1.0) if a.size else float("nan"),
+        dop_eq1=frame_dop(E, mask), dop_render=frame_dop(R, mask),
+        dop_diff=abs(frame_dop(R, mask) - frame_dop(E, mask)),
+        backdrop_share=share_b, panel_share=share_p, eq1_s=t_eq1, render_s=t_r,
+        maps={"eq1": E, "render": R, "se": se, "mask": mask, "rel": rel, "backdrop": table})
 
 
 # ----------------------------------------------------------------------------------------------

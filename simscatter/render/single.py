@@ -27,7 +27,7 @@ import functools
 import numpy as np
 
 PLUGIN = "simscatter_single"
-MAX_SEGMENTS = 24
+MAX_SEGMENTS = 16
 
 
 @functools.cache
@@ -52,6 +52,10 @@ def _class(variant: str):
             self.max_segments = int(props.get("max_segments", MAX_SEGMENTS))
             self.ids = {"glass": "tank_glass", "water": "tank_water", "backdrop": "backdrop", "ceiling": "ceiling"}
             self.table = None
+            self.cos_cone = float(np.cos(np.radians(float(props.get("cone_deg", 35.0)))))
+            mix = np.array([float(props.get("mix_phase", 0.4)), float(props.get("mix_uniform", 0.2)),
+                            float(props.get("mix_cone", 0.4))])
+            self.mix = tuple((mix / mix.sum()).tolist())
             if "backdrop_data" in props:
                 t = np.array(props["backdrop_data"], dtype=np.float64)
                 self.tab_ny, self.tab_nx = t.shape
@@ -130,8 +134,20 @@ def _class(variant: str):
                 result = dr.select(alive & (ds.pdf > 0), val, result)
                 return result, mi.Bool(True), []
             # 3. rig: a direction from the phase function, then out through the walls
-            wo, pw, _ = phase.sample(pctx, mei, sampler.next_1d(alive), sampler.next_2d(alive), alive)
-            thr = thr @ pw
+            # the direction from a mixture (one-sample MIS, Veach 1997 sect. 9.2.4): the phase function,
+            # uniform on the sphere, and a cone about +y (the panel seen through the top wall); weight
+            # M / p_mix, so light at 90 deg from the forward-peaked Mie lobe is found often enough
+            wo_ph, _, _ = phase.sample(pctx, mei, sampler.next_1d(alive), sampler.next_2d(alive), alive)
+            u = sampler.next_2d(alive)
+            wo_un = mi.warp.square_to_uniform_sphere(u)
+            c = mi.warp.square_to_uniform_cone(u, self.cos_cone)
+            wo_cn = mi.Vector3f(c.x, c.z, -c.y)          # the cone's axis +z turned to +y
+            pick = sampler.next_1d(alive)
+            wo = dr.select(pick < self.mix[0], wo_ph, dr.select(pick < self.mix[0] + self.mix[1], wo_un, wo_cn))
+            M, p_ph = phase.eval_pdf(pctx, mei, wo, alive)
+            p_mix = (self.mix[0] * p_ph + self.mix[1] * dr.inv_four_pi
+                     + self.mix[2] * dr.select(wo.y >= self.cos_cone, 1.0 / (2.0 * dr.pi * (1.0 - self.cos_cone)), 0.0))
+            thr = thr @ scale(M, dr.select(p_mix > 0, 1.0 / p_mix, 0.0))
             ray = mei.spawn_ray(wo)
             in_water = mi.Bool(True)
             env = scene.environment()
