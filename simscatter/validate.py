@@ -11,6 +11,9 @@
 3. Malus' law with a finite extinction ratio for :func:`simscatter.camera.analyzer_images`.
 4. Schechner & Karpel's B_inf, p_scat and t estimated from a capture with the rig's own lights
    (:func:`schechner_karpel_check`) against the simulator's true values (``descatter/truth.py``).
+5. Eq. 1 for the rig's own lights (environment, ceiling panel, backdrop; :func:`simscatter.eq1.evaluate_rig`)
+   against ``simscatter_single`` renders (:mod:`simscatter.render.single`: exactly one scattering
+   event, whatever the number of wall interactions), per dose (:func:`compare_rig_dose`).
 
 Why max_depth 4 is single scattering: volpath counts every interaction, the two delta interfaces of
 the front wall included, and a point light is reached only by next-event estimation from a medium
@@ -19,8 +22,9 @@ exactly 0; depth 4 adds the paths camera -> wall -> wall -> one scattering -> li
 line of sight; depth 5 adds double scattering and single scattering after a reflection at the back
 wall (tests/test_eq1.py holds all three).
 
-Not done here: Eq. 1 for the rig's own lights (uniform environment and ceiling panel outside the
-tank): only the point light in the water is evaluated.
+For the rig's own lights max_depth cannot isolate single scattering (the light comes through the
+walls after any number of reflections), hence the dedicated integrator of section 5, checked first
+against the max_depth-4 render with a point light (tests/test_eq1.py).
 """
 from __future__ import annotations
 
@@ -257,13 +261,10 @@ def measure_backdrop(spec, medium, n_px: int = BACKDROP_PX, spp: int = BACKDROP_
     reference render): the backdrop's radiance is taken as unpolarized and the same in every
     direction (its pplastic lobe is broad, alpha 0.6), as measured along the normal."""
     import mitsuba as mi
+    from .materials import load_material
     from .render import scene as sc
-    d = _base_dict(spec, medium, spp)
-    full = sc.scene_dict(spec, __import__("simscatter.materials", fromlist=["load_material"]).load_material(
-        spec.object.material), medium, spp=spp)
-    for k in ("environment", "ceiling"):
-        if k in full:
-            d[k] = full[k]
+    d = sc.scene_dict(spec, load_material(spec.object.material), medium, spp=spp)
+    d[sc.OBJECT_ID] = dict(DUMMY_OBJECT)
     interior = d[sc.WATER_ID]["interior"]
     interior["albedo"] = sc._spectrum(0.0)
     interior["phase"] = {"type": "isotropic"}
@@ -638,9 +639,11 @@ def _plot_summary(path: Path, results: list[DoseResult], bl: list[BeerLambertRow
 #: a smoke run (``simscatter validate --quick``, tests): tiny frames, few samples
 QUICK = Settings(width_px=16, height_px=14, spp_single=1024, spp_full=64, n_seeds=2, bl_taus=(1.0,),
                  bl_spectral_taus=(), bl_width_px=8, bl_height_px=7, bl_spp=256, bl_seeds=2, frame_timing=False,
-                 sk_width_px=24, sk_height_px=20, sk_spp=16)
+                 sk_width_px=24, sk_height_px=20, sk_spp=16, rig_width_px=10, rig_height_px=8, rig_spp=256,
+                 rig_nodes=4, rig_dirs=192, rig_backdrop_px=12, rig_backdrop_spp=64)
 
 DOSE_FIELDS = [f for f in DoseResult.__dataclass_fields__ if f != "maps"]
+RIG_FIELDS = [f for f in RigDoseResult.__dataclass_fields__ if f != "maps"]
 
 
 def run_suite(spec, out_dir, st: Settings = Settings(), log=print) -> dict:
@@ -666,12 +669,20 @@ def run_suite(spec, out_dir, st: Settings = Settings(), log=print) -> dict:
     for r in sk:
         log(f"  Schechner-Karpel {r['dose_ml']:g} ml: B_inf est/true {r['b_inf_ratio']:.3f}, p_scat "
             f"{r['p_scat_est']:.3f} vs {r['p_scat_true']:.3f}, t {r['t_est_mean']:.3f} vs {r['t_true_mean']:.3f}")
+    rig = []
+    for dose in (doses if st.rig_spp else []):
+        r = compare_rig_dose(spec, dose, st)
+        log(f"  rig lights {dose:g} ml: mean |rel err| {100 * r.mean_rel_err:.2f}%  p95 {100 * r.p95_rel_err:.2f}%  "
+            f"DoP {r.dop_render:.3f} vs Eq.1 {r.dop_eq1:.3f}  Eq. 1 {r.eq1_s:.1f} s")
+        rig.append(r)
     out = Path(out_dir)
     _write_csv(out / "eq1_per_dose.csv", [{k: getattr(r, k) for k in DOSE_FIELDS} for r in results])
     _write_csv(out / "beer_lambert.csv", [asdict(b) for b in bl])
     _write_csv(out / "malus.csv", malus)
     if sk:
         _write_csv(out / "schechner_karpel.csv", sk)
+    if rig:
+        _write_csv(out / "eq1_rig_lights.csv", [{k: getattr(r, k) for k in RIG_FIELDS} for r in rig])
     for r in results:
         _plot_dose(out / f"dose_{r.dose_ml:g}ml.png", r)
     _plot_summary(out / "summary.png", results, bl)
@@ -681,14 +692,53 @@ def run_suite(spec, out_dir, st: Settings = Settings(), log=print) -> dict:
             "mitsuba": v.mitsuba_version, "full_frame_timing": timing}
     _atomic_write(out / "results.json", lambda tmp: Path(tmp).write_text(json.dumps(
         meta | {"doses": [{k: getattr(r, k) for k in DOSE_FIELDS} for r in results],
-                "beer_lambert": [asdict(b) for b in bl], "malus": malus, "schechner_karpel": sk},
+                "beer_lambert": [asdict(b) for b in bl], "malus": malus, "schechner_karpel": sk,
+                "rig_lights": [{k: getattr(r, k) for k in RIG_FIELDS} for r in rig]},
         indent=2, default=float) + "\n"))
     _atomic_write(out / "report.md", lambda tmp: Path(tmp).write_text(
-        _markdown(spec, light, st, results, bl, malus, timing, v, sk)))
-    return {"doses": results, "beer_lambert": bl, "malus": malus, "timing": timing, "schechner_karpel": sk}
+        _markdown(spec, light, st, results, bl, malus, timing, v, sk, rig)))
+    return {"doses": results, "beer_lambert": bl, "malus": malus, "timing": timing, "schechner_karpel": sk,
+            "rig_lights": rig}
 
 
-def _markdown(spec, light, st, results, bl, malus, timing, v, sk=()) -> str:
+def _rig_markdown(st, rig) -> list[str]:
+    L = ["\n## 5. Eq. 1 with the rig's own lights\n"]
+    L.append(f"Object-free tank lit as in a capture: the uniform environment, the ceiling panel (null BSDF: its radiance "
+             f"adds to the environment behind it, tests/test_eq1.py) and the backdrop, {st.rig_width_px}x{st.rig_height_px} px. "
+             "**Eq. 1** (`eq1.evaluate_rig`): at each of "
+             f"{st.rig_nodes} Gauss-Legendre nodes along each refracted pixel ray, {st.rig_dirs} incident directions (two "
+             "strata, the cap that sees the panel denser, a randomly shifted Fibonacci lattice per node); each traced back "
+             "to the wall it meets, through the glass slab (Fresnel for s and p, the slab's internal reflections summed), "
+             "total internal reflection and the partially reflected branches followed until their weight is below 0.5%, "
+             "the radiance outside the exit ray (backdrop, environment, panel), exp(-sigma_t) over the whole in-water path, "
+             "the full Mie matrix (s11, s12, s33, s34) with the Stokes rotations, and the front wall and response "
+             "weighting of section 1. **Render** (`simscatter_single`, `render/single.py`): Mitsuba's walls, phase "
+             "function and medium, exactly one scattering event on the first stretch of water (its point-light mode agrees "
+             "with volpath `max_depth` 4), the scattered direction from a phase/uniform/panel-cone mixture, then out "
+             f"through the walls with attenuation only; {st.n_seeds} seeds x {st.rig_spp} spp. Both take the backdrop's "
+             "radiance from one table per dose (`validate.measure_backdrop`: an orthographic render of the backdrop under "
+             "the rig's lights with water that only absorbs, so that light has not scattered), treated as unpolarized and "
+             "direction-independent: that approximation is shared, so it is not tested here. Pixels with enough signal as "
+             "in section 1.\n")
+    L.append("| dose ml | sigma_t(550) 1/m | pixels | mean rel err | p95 rel err | noise alone | bias (sum) | DoP Eq.1 | DoP render "
+             "| \\|dDoP\\| | panel share | backdrop share | Eq. 1 time |")
+    L.append("|---" * 13 + "|")
+    for r in rig:
+        L.append(f"| {r.dose_ml:g} | {r.sigma_t_550_per_m:.3f} | {r.n_pixels} | {100 * r.mean_rel_err:.2f}% | "
+                 f"{100 * r.p95_rel_err:.2f}% | {100 * r.noise_mean_rel_err:.2f}% | {100 * r.bias:+.2f}% | {r.dop_eq1:.4f} | "
+                 f"{r.dop_render:.4f} | {r.dop_diff:.4f} | {100 * r.panel_share:.0f}% | {100 * r.backdrop_share:.0f}% | "
+                 f"{r.eq1_s:.1f} s |")
+    ok_err = all(r.mean_rel_err <= 0.03 for r in rig)
+    ok_dop = all(r.dop_diff <= 0.02 for r in rig)
+    L.append(f"\nTarget mean relative error <= 3% at every dose: **{'met' if ok_err else 'NOT met'}**; DoP within 0.02: "
+             f"**{'met' if ok_dop else 'NOT met'}**. The per-pixel error includes the render's noise (*noise alone*) and "
+             "Eq. 1's own quadrature noise (about 1% per pixel at 6 x 512 directions); *bias (sum)* is the frame-level "
+             "model error. *Panel/backdrop share*: the part of Eq. 1's S0 lost when that light is left out. "
+             "Numbers: [eq1_rig_lights.csv](eq1_rig_lights.csv).\n")
+    return L
+
+
+def _markdown(spec, light, st, results, bl, malus, timing, v, sk=(), rig=()) -> str:
     L = []
     L.append(f"# Physics validation: scene `{spec.name}`\n")
     L.append(f"Generated by `simscatter validate` ({v.variant}, Mitsuba {v.mitsuba_version}); regenerate with "
@@ -776,8 +826,6 @@ def _markdown(spec, light, st, results, bl, malus, timing, v, sk=()) -> str:
                      f"{r['t_true_mean']:.3f} | {r['t_object_mean']:.3f} | {r['t_mean_abs_err']:.3f} | "
                      f"{r['b_est_mean']:.4f} | {r['b_true_mean']:.4f} | {100 * r['b_mean_rel_err']:.1f}% |")
         L.append("\nNumbers: [schechner_karpel.csv](schechner_karpel.csv).\n")
-    L.append("\n## Not in this report\n")
-    L.append("- Eq. 1 for the rig's own lights (uniform environment and ceiling panel outside the tank, reaching the "
-             "water through the walls with Fresnel and total internal reflection): only the point light in the water "
-             "is evaluated.")
+    if rig:
+        L += _rig_markdown(st, rig)
     return "\n".join(L) + "\n"

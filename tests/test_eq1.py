@@ -205,3 +205,114 @@ def test_eq1_is_fast_and_converged(variant, rig):
     assert np.all(np.isfinite(S)) and S[..., 0].min() > 0
     assert np.max(np.abs(S32[..., 0] - S[..., 0])) < 1e-3 * S[..., 0].max()
     assert dt < 10.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Eq. 1 with the rig's lights (eq1.evaluate_rig)
+
+def _rig_lights(env=0.3, panel=0.0, backdrop=None):
+    return eq1.RigLights(inner_half_m=(0.2, 0.15, 0.15), wall_thickness_m=0.008, water_ior=N_W, glass_ior=N_G,
+                         air_ior=N_A, env_radiance=env, panel_radiance=panel, panel_height_m=0.6, panel_half_m=0.5,
+                         backdrop_z_m=-0.208, backdrop_half_m=0.73,
+                         backdrop_radiance=np.full((4, 4), env if backdrop is None else backdrop))
+
+
+def test_rig_uniform_outside_light_closed_form():
+    """Uniform unpolarized radiance L0 all around a lossless tank: inside, every direction that can
+    reach the air carries n^2 L0 unpolarized (T + R = 1 for s and p separately, summed over the
+    reflection branches), the directions trapped by TIR on all six faces carry nothing. So with an
+    isotropic phase function and no attenuation S0 = sigma_s L L0 f (1 - R1)(1 - R2) at the front
+    wall (normal incidence), f = the coupled fraction of the sphere (dense Monte Carlo here), and no
+    polarization. Fails if TIR legs, reflection branches or the (p, s) bookkeeping are wrong."""
+    sig, L, L0 = 1e-6, 0.3, 0.3
+    k = eq1.SpectralKernel.build(_medium(ISO, sig), *RESPONSE, x_max_m=4.0, n_x=257, full=True)
+    S = eq1.evaluate_rig(_los([0.03, -0.02, 0.15], [0, 0, -1], L), _rig_lights(L0), k, nodes=4, n_dirs=2048)[0, 0]
+    d = np.random.default_rng(0).normal(size=(400000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    f = np.mean(np.max(np.abs(d), axis=1) > np.sqrt(1 - (N_A / N_W) ** 2))
+    r1 = ((N_W - N_G) / (N_W + N_G)) ** 2
+    r2 = ((N_G - N_A) / (N_G + N_A)) ** 2
+    ref = sig * L * L0 * f * (1 - r1) * (1 - r2)
+    assert 0.9 < f < 0.99
+    assert S[0] == pytest.approx(ref, rel=0.012)
+    assert np.hypot(S[1], S[2]) < 0.01 * S[0]
+    # without the reflection branches (cut = 1: transmission at the first face only) it is visibly low
+    S1 = eq1.evaluate_rig(_los([0.03, -0.02, 0.15], [0, 0, -1], L), _rig_lights(L0), k, nodes=4, n_dirs=2048,
+                          cut=1.0)[0, 0]
+    assert S1[0] < 0.9 * ref
+
+
+def test_null_bsdf_panel_adds_to_what_is_behind(variant):
+    """A null-BSDF area emitter adds its radiance to the environment behind it (Eq. 1 assumes it)."""
+    import mitsuba as mi
+    from simscatter.render.stokes import render_stokes
+    T = mi.ScalarTransform4f
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "stokes", "integrator": {"type": "path"}},
+        "sensor": {"type": "perspective", "fov": 20, "to_world": T().look_at(origin=[0, 0, 0], target=[0, 1, 0], up=[0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 4, "height": 4, "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 16}},
+        "environment": {"type": "constant", "radiance": {"type": "spectrum", "value": 0.3}},
+        "ceiling": {"type": "rectangle", "to_world": T().translate([0, 0.6, 0]).rotate([1, 0, 0], 90).scale(0.5),
+                    "emitter": {"type": "area", "radiance": {"type": "spectrum", "value": 5.0}}, "bsdf": {"type": "null"}}})
+    S = render_stokes(scene, 0, 64)
+    assert S[..., 0].mean() == pytest.approx(5.3, rel=0.01), S[..., 0]   # 5.0 if it hid the environment
+
+
+def test_rig_eq1_matches_the_single_scatter_render(variant):
+    """Eq. 1 with the rig's lights against simscatter_single (exactly one scattering event, Mitsuba's
+    walls, phase function and medium) on a tiny frame at 30 ml: frame S0 within 3%, DoP within 0.02.
+    Leaving out the ceiling panel or the backdrop in Eq. 1 breaks the 3%."""
+    import dataclasses
+    from simscatter import validate as V
+    from simscatter.config import load_scene
+    from simscatter.medium import coefficients
+    from tests.conftest import DEFAULT
+    V._setup()
+    spec = V._sized(load_scene(DEFAULT), 10, 8)
+    med = coefficients(spec, 30.0)
+    table = np.full((6, 6), 0.05)           # the same table for both sides: a stand-in for measure_backdrop
+    lights = V.rig_lights(spec, table)
+    los, kern = V.line_of_sight(spec, med, 1), V.rig_kernel(spec, med)
+    frame = lambda lt: V.eq1_rig_frame(spec, med, lt, 1, 4, 256, 0, los, kern)
+    E = frame(lights)
+    R, _ = V.render_mean_se(V.rig_scene(spec, med, table, 1024), [7], 1024)
+    assert np.all(np.isfinite(R)) and np.all(np.isfinite(E))
+    mask = np.ones(E.shape[:2], bool)
+    ratio = R[..., 0].sum() / E[..., 0].sum()
+    assert abs(ratio - 1.0) < 0.03, ratio
+    assert abs(V.frame_dop(R, mask) - V.frame_dop(E, mask)) < 0.02, (V.frame_dop(R, mask), V.frame_dop(E, mask))
+    assert V.frame_dop(E, mask) > 0.1
+    assert R[..., 1].sum() > 0 and E[..., 1].sum() > 0                # horizontal: light from above
+    assert abs(R[..., 1].sum() / E[..., 1].sum() - 1.0) < 0.06
+    for cut in (dataclasses.replace(lights, panel_radiance=0.0),
+                dataclasses.replace(lights, backdrop_radiance=np.zeros_like(table))):
+        r = R[..., 0].sum() / frame(cut)[..., 0].sum()
+        assert abs(r - 1.0) > 0.06, r
+
+
+def test_single_scatter_integrator_point_mode_equals_volpath_depth_4(variant):
+    """simscatter_single with next-event estimation to a point light in the water against volpath
+    max_depth 4 (the existing single-scatter reference): same frame sum within 3 combined SE and DoP."""
+    from simscatter import validate as V
+    from simscatter.config import load_scene
+    from simscatter.medium import coefficients
+    from simscatter.render import sensor, single
+    from tests.conftest import DEFAULT
+    import mitsuba as mi
+    V._setup()
+    single.register()
+    spec = V._sized(load_scene(DEFAULT), 10, 8)
+    med = coefficients(spec, 40.0)
+    light = V.default_light(spec)
+    R, se = V.render_mean_se(V.point_scene(spec, med, light, 4, 512), [3, 1003], 512)
+    d = V._base_dict(spec, med, 512)
+    d["light"] = light.mitsuba_dict()
+    d["integrator"] = sensor.integrator_dict(single.integrator_dict("point"), *sensor.load_response(spec.camera.spectral_response))
+    S, se2 = V.render_mean_se(mi.load_dict(d), [5, 1005], 512)
+    a, b = R[..., 0].sum(), S[..., 0].sum()
+    sd = np.sqrt((se[..., 0] ** 2).sum() + (se2[..., 0] ** 2).sum())
+    assert abs(a - b) < 3 * sd + 1e-3 * a, (a, b, sd)
+    assert sd < 0.02 * a                      # ...and that is a tight test
+    m = np.ones(R.shape[:2], bool)
+    assert abs(V.frame_dop(R, m) - V.frame_dop(S, m)) < 0.01

@@ -64,11 +64,13 @@ def test_validate_command_writes_the_report(variant, tmp_path):
                                   "--doses", "30", "--width", "8", "--height", "7", "--spp", "256"])
     assert r.exit_code == 0, r.output
     for name in ("report.md", "eq1_per_dose.csv", "beer_lambert.csv", "malus.csv", "summary.png", "dose_30ml.png",
-                 "results.json", "schechner_karpel.csv"):
+                 "results.json", "schechner_karpel.csv", "eq1_rig_lights.csv"):
         assert (out / name).is_file(), name
     text = (out / "report.md").read_text()
     assert "Pixels with enough signal" in text and "| 30 |" in text and "## 4. Schechner-Karpel" in text
-    assert "nan" not in (out / "eq1_per_dose.csv").read_text().lower()
+    assert "## 5. Eq. 1 with the rig's own lights" in text and "Not in this report" not in text
+    for name in ("eq1_per_dose.csv", "eq1_rig_lights.csv"):
+        assert "nan" not in (out / name).read_text().lower(), name
 
 
 @pytest.mark.parametrize("args,msg", [
