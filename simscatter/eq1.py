@@ -33,6 +33,11 @@ sigma_s [s11, s12, 0, 0] in the scattering-plane basis (x = e_par, Q = I_par - I
 
 Output: grayscale S0, S1, S2 (S3 = 0 for single scattering of unpolarized light) in the same units
 as :func:`simscatter.render.stokes.render_stokes`.
+
+:func:`evaluate_rig` does the same for the rig's own lights outside the tank (environment, ceiling
+panel, backdrop): I_source becomes the incident Stokes radiance at each node from every direction,
+traced back through the walls (Fresnel, Snell, total internal reflection, reflected branches); see
+the comment above :class:`RigLights`.
 """
 from __future__ import annotations
 
