@@ -145,7 +145,7 @@ def eq1_frame(spec, medium, light, supersample: int = 4, nodes: int = eq1.DEFAUL
     from .render import scene as sc
     from .render import sensor
     los = los or line_of_sight(spec, medium, supersample)
-    rwl, rr = sensor.load_response(spec.camera.spectral_response, Path(spec.source).parent if spec.source else None)
+    rwl, rr = sensor.scene_response(spec)
     x_max = 2.0 * float(np.linalg.norm([spec.tank.inner_width_m, spec.tank.inner_height_m, spec.tank.inner_depth_m]))
     kernel = eq1.SpectralKernel.build(medium, rwl, rr, x_max_m=x_max)
     cam = sc.camera_geometry(spec)
@@ -245,12 +245,6 @@ def compare_dose(spec, dose_ml: float, light, st: Settings) -> DoseResult:
 # ----------------------------------------------------------------------------------------------
 # Eq. 1 with the rig's own lights (environment, ceiling panel, backdrop outside the tank)
 
-def _backdrop_geometry(spec):
-    hi = 0.5 * np.array([spec.tank.inner_width_m, spec.tank.inner_height_m, spec.tank.inner_depth_m])
-    ho = hi + spec.tank.wall_thickness_m
-    return -(ho[2] + spec.backdrop.gap_m), 4.0 * float(ho.max()) + 2.0 * spec.backdrop.gap_m
-
-
 def measure_backdrop(spec, medium, n_px: int = BACKDROP_PX, spp: int = BACKDROP_SPP, seed: int = 1) -> np.ndarray:
     """The backdrop's outgoing radiance (S0) towards +z, rendered with an orthographic camera between
     the tank and the backdrop: (n_px, n_px) on the pixel centres over the backdrop, row 0 at +y.
@@ -268,7 +262,7 @@ def measure_backdrop(spec, medium, n_px: int = BACKDROP_PX, spp: int = BACKDROP_
     interior = d[sc.WATER_ID]["interior"]
     interior["albedo"] = sc._spectrum(0.0)
     interior["phase"] = {"type": "isotropic"}
-    z_b, half = _backdrop_geometry(spec)
+    z_b, half = sc.backdrop_geometry(spec)
     T = mi.ScalarTransform4f
     d["sensor"] = {"type": "orthographic", "near_clip": 1e-4, "far_clip": 10.0,
                    "to_world": T().look_at(origin=[0.0, 0.0, z_b + 0.5 * spec.backdrop.gap_m], target=[0.0, 0.0, -1.0],
@@ -283,7 +277,7 @@ def measure_backdrop(spec, medium, n_px: int = BACKDROP_PX, spp: int = BACKDROP_
 
 def rig_lights(spec, backdrop_radiance) -> "eq1.RigLights":
     from .render import scene as sc
-    z_b, half = _backdrop_geometry(spec)
+    z_b, half = sc.backdrop_geometry(spec)
     lit, tank = spec.lighting, spec.tank
     return eq1.RigLights(
         inner_half_m=(0.5 * tank.inner_width_m, 0.5 * tank.inner_height_m, 0.5 * tank.inner_depth_m),
@@ -303,8 +297,8 @@ def rig_scene(spec, medium, backdrop_radiance, spp: int):
     single.register()
     d = sc.scene_dict(spec, load_material(spec.object.material), medium, spp=spp)
     d[sc.OBJECT_ID] = dict(DUMMY_OBJECT)
-    rwl, rr = sensor.load_response(spec.camera.spectral_response, Path(spec.source).parent if spec.source else None)
-    _, half = _backdrop_geometry(spec)
+    rwl, rr = sensor.scene_response(spec)
+    _, half = sc.backdrop_geometry(spec)
     d["integrator"] = sensor.integrator_dict(single.integrator_dict("rig", backdrop_radiance, half), rwl, rr)
     d["sensor"]["sampler"]["type"] = "independent"
     return mi.load_dict(d)
@@ -312,7 +306,7 @@ def rig_scene(spec, medium, backdrop_radiance, spp: int):
 
 def rig_kernel(spec, medium, x_max_m: float = RIG_X_MAX_M):
     from .render import sensor
-    rwl, rr = sensor.load_response(spec.camera.spectral_response, Path(spec.source).parent if spec.source else None)
+    rwl, rr = sensor.scene_response(spec)
     return eq1.SpectralKernel.build(medium, rwl, rr, x_max_m=x_max_m, n_x=RIG_X_NODES, full=True)
 
 
@@ -436,7 +430,7 @@ def beer_lambert(spec, st: Settings, taus=None, spectral=False, dose_ml=None) ->
     wl = np.asarray(med.wavelength_nm, float)
     shape = np.asarray(med.sigma_t_per_m, float) if spectral else np.ones_like(wl)
     shape = shape / np.interp(550.0, wl, shape)
-    rwl, rr = sensor.load_response(spec.camera.spectral_response, Path(spec.source).parent if spec.source else None)
+    rwl, rr = sensor.scene_response(spec)
     grid, w = eq1.response_weights(wl, rwl, rr)
     shape_f = np.interp(grid, wl, shape)
     d_m = line_of_sight(spec, med, 1).path_m.reshape(spec.height_px, spec.width_px)
@@ -539,7 +533,7 @@ def schechner_karpel_check(spec, dose_ml: float, st: Settings, shape: str = "sph
     est = schechner_karpel_estimate(cap.images, background)
     _, t_est, b_est = schechner_karpel(cap.images, estimate=est, return_maps=True)
     medium = coefficients(sp, dose_ml)
-    rwl, rr = sensor.load_response(sp.camera.spectral_response, Path(sp.source).parent if sp.source else None)
+    rwl, rr = sensor.scene_response(sp)
     t_bg = response_weighted_transmission(medium.wavelength_nm, medium.sigma_t_per_m, gt.water_path_m[background], rwl, rr)
     b_true_s = polar.stokes_from_images(tr.B.astype(np.float64))
     b_inf_true = float((b_true_s[background][:, 0] / (1.0 - t_bg)).mean())

@@ -106,8 +106,7 @@ def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: 
     e_turbid, e_clean = emitted
     ok = gt.mask & (e_clean > 0)
     t_object = np.where(ok, e_turbid / np.where(ok, e_clean, 1.0), 1.0)
-    base_dir = Path(spec.source).parent if spec.source else None
-    rwl, r = _sensor.load_response(spec.camera.spectral_response, base_dir)
+    rwl, r = _sensor.scene_response(spec)
     L = np.where(gt.mask, gt.water_path_m, 0.0)
     t = response_weighted_transmission(turbid.wavelength_nm, turbid.sigma_t_per_m, L, rwl, r)
     t0 = response_weighted_transmission(clean.wavelength_nm, clean.sigma_t_per_m, L, rwl, r)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -123,7 +122,7 @@ def _regular(wavelength_nm, values) -> dict:
             "values": ", ".join(repr(float(v)) for v in np.asarray(values, float))}
 
 
-def _integrator(spec: SceneSpec, base_dir) -> dict:
+def _integrator(spec: SceneSpec) -> dict:
     """volpath inside the sensor's spectral response. The scalar variant calls a Python integrator
     once per lane (16x slower at dose 0), so there the luminance response uses Mitsuba's ``stokes``,
     which computes the same grayscale (test_sensor.py)."""
@@ -131,7 +130,15 @@ def _integrator(spec: SceneSpec, base_dir) -> dict:
     inner = {"type": "volpath", "max_depth": spec.render.max_depth}
     if spec.camera.spectral_response == sensor.LUMINANCE_RESPONSE and mi.variant().startswith("scalar"):
         return {"type": "stokes", "integrator": inner}
-    return sensor.integrator_dict(inner, *sensor.load_response(spec.camera.spectral_response, base_dir))
+    return sensor.integrator_dict(inner, *sensor.scene_response(spec))
+
+
+def backdrop_geometry(spec: SceneSpec) -> tuple[float, float]:
+    """(z of the backdrop plane, half size of the square backdrop) [m]: ``gap_m`` behind the back
+    wall's outer face, large enough to fill every view through the tank."""
+    ho = 0.5 * np.array([spec.tank.inner_width_m, spec.tank.inner_height_m, spec.tank.inner_depth_m]) \
+        + spec.tank.wall_thickness_m
+    return -(float(ho[2]) + spec.backdrop.gap_m), 4.0 * float(ho.max()) + 2.0 * spec.backdrop.gap_m
 
 
 def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients, spp: int | None = None) -> dict:
@@ -139,14 +146,12 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     import mitsuba as mi
     T = mi.ScalarTransform4f
     tank, cam = spec.tank, camera_geometry(spec)
-    base_dir = Path(spec.source).parent if spec.source else None
     hi = np.array([tank.inner_width_m, tank.inner_height_m, tank.inner_depth_m]) / 2.0
     ho = hi + tank.wall_thickness_m
-    backdrop_z = -(ho[2] + spec.backdrop.gap_m)
-    backdrop_half = 4.0 * float(ho.max()) + 2.0 * spec.backdrop.gap_m
+    backdrop_z, backdrop_half = backdrop_geometry(spec)
     d = {
         "type": "scene",
-        "integrator": _integrator(spec, base_dir),
+        "integrator": _integrator(spec),
         "sensor": {
             "type": "perspective", "fov": cam.fov_x_deg, "fov_axis": "x", "near_clip": 1e-3, "far_clip": 1e3,
             "to_world": T().look_at(origin=list(cam.origin_m), target=[0, 0, 0], up=list(cam.up)),

@@ -45,6 +45,11 @@ def load_response(name_or_path: str, base_dir: str | Path | None = None) -> tupl
     return _read_csv(str(p))
 
 
+def scene_response(spec) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's camera response (``camera.spectral_response``, a CSV relative to the scene file)."""
+    return load_response(spec.camera.spectral_response, Path(spec.source).parent if spec.source else None)
+
+
 @functools.lru_cache(maxsize=8)
 def _read_csv(p: str) -> tuple[np.ndarray, np.ndarray]:
     rows = []
