@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from . import __version__, camera, texture
 from .config import SceneSpec, SpecError
@@ -109,6 +110,42 @@ def _versions() -> dict:
             "python": platform.python_version()}
 
 
+@dataclass(frozen=True)
+class ObjectInTank:
+    label: str                   # from the mesh's file name or the built-in's name
+    mesh: trimesh.Trimesh        # normalised (and subdivided when textured), object frame [m]
+    vertex_rgb: np.ndarray | None  # (V, 3) linear albedo per vertex, or None: the material's
+    rotation: np.ndarray         # (3, 3) pose then view, about the tank centre
+    world: trimesh.Trimesh       # the mesh placed in the tank (world frame) [m]
+    albedo: str                  # where the albedo comes from (sidecar)
+
+
+def object_in_tank(spec: SceneSpec, material: MaterialSpec, view: str) -> ObjectInTank:
+    """The scene's object as every render of this view sees it: the mesh normalised to
+    ``object.size_m``, its albedo (mesh colours, plus the procedural texture: a subdivided mesh with
+    a grey albedo per vertex), turned by its pose and the view, moved by ``object.offset_m``."""
+    from .render.scene import place_object
+    mesh, source_label = resolve(spec.object.shape, spec.source)
+    mesh_n = normalise(mesh, spec.object.size_m)
+    vertex_rgb = vertex_albedo(mesh_n) if spec.object.albedo == "mesh" else None
+    albedo = "mesh colours (luminance of linear sRGB)" if vertex_rgb is not None else "material"
+    if spec.object.texture != "none":  # base + procedural noise
+        albedo = f"{albedo} + procedural texture '{spec.object.texture}' (texture.py)"
+        base = vertex_rgb @ _LUMINANCE if vertex_rgb is not None else material.diffuse_albedo
+        mesh_n, grey = texture.textured(mesh_n, base, spec.object.texture, spec.object.texture_seed)
+        vertex_rgb = np.repeat(grey[:, None], 3, axis=1)
+    rot = object_rotation(view, spec.object.yaw_deg, spec.object.tilt_deg)
+    return ObjectInTank(source_label, mesh_n, vertex_rgb, rot, place_object(mesh_n, rot, spec.object.offset_m), albedo)
+
+
+def rendered_spec(spec: SceneSpec) -> SceneSpec:
+    """The spec Mitsuba renders: at sensor resolution (one Stokes value per sensor pixel) when the
+    camera's mosaic is on, else the output images' size."""
+    if spec.camera.mosaic == "off":
+        return spec
+    return spec.with_overrides({"render.width_px": 2 * spec.width_px, "render.height_px": 2 * spec.height_px})
+
+
 def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, *,
             k: int, seed: int, label: str | None = None, spp: int | None = None,
             clean_reference: bool = True, reference: Capture | None = None) -> tuple[Capture, Capture | None]:
@@ -121,7 +158,7 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     are reused instead of rendering the clean scene and tracing the ground truth again; ``clean``
     is then None. With the same seed the bytes equal those of a call without it."""
     from .render.groundtruth import trace
-    from .render.scene import camera_geometry, load_scene, place_object
+    from .render.scene import camera_geometry, load_scene
     from .render.stokes import render_stokes
 
     t = {}
@@ -131,25 +168,15 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
         raise SpecError(f"unknown view '{view}' (views: {', '.join(VIEWS)})")
     if reference is not None and (reference.metadata.get("view") != view or reference.metadata.get("dose_index") != 0):
         raise ValueError(f"reference {reference.name} is not the clean (k = 0) capture of view '{view}'")
-    mesh, source_label = resolve(spec.object.shape, spec.source)
-    obj = object_name(label or source_label)
-    mesh_n = normalise(mesh, spec.object.size_m)
-    vertex_rgb = vertex_albedo(mesh_n) if spec.object.albedo == "mesh" else None
+    placed = object_in_tank(spec, material, view)
+    obj = object_name(label or placed.label)
+    mesh_n, vertex_rgb, rot, world = placed.mesh, placed.vertex_rgb, placed.rotation, placed.world
     level = spec.object.texture
-    if level != "none":  # grey albedo per vertex of the subdivided mesh: base + procedural noise
-        base = vertex_rgb @ _LUMINANCE if vertex_rgb is not None else material.diffuse_albedo
-        mesh_n, grey = texture.textured(mesh_n, base, level, spec.object.texture_seed)
-        vertex_rgb = np.repeat(grey[:, None], 3, axis=1)
-    rot = object_rotation(view, spec.object.yaw_deg, spec.object.tilt_deg)
-    world = place_object(mesh_n, rot, spec.object.offset_m)
     turbid = coefficients(spec, dose_ml)
     clean = coefficients(spec, 0.0)
     spp = spp or spec.render.spp
     cam = camera_geometry(spec)  # the output images' camera (ground truth)
-    render_spec = spec
-    if spec.camera.mosaic != "off":  # render at sensor resolution: one Stokes value per sensor pixel
-        render_spec = spec.with_overrides({"render.width_px": 2 * spec.width_px,
-                                           "render.height_px": 2 * spec.height_px})
+    render_spec = rendered_spec(spec)
     t["scene_build"] = time.perf_counter() - t0
 
     # The clean reference first, in a process without the turbid scene: Dr.Jit traces every live
@@ -221,7 +248,7 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
             "mesh": {"source": spec.object.shape, "vertices": int(len(mesh_n.vertices)),
                      "faces": int(len(mesh_n.faces)), "normalised_sha256": mesh_hash,
                      "size_m": spec.object.size_m,
-                     "albedo": "mesh colours (luminance of linear sRGB)" if vertex_rgb is not None else "material"},
+                     "albedo": placed.albedo},
             "texture": texture_meta,
             "mask_fraction": float(gt.mask.mean()),
             "saturated_fraction": float((imgs >= 1.0).any(axis=-1).mean()),

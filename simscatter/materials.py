@@ -37,6 +37,13 @@ class MaterialSpec:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "MaterialSpec":
+        """The inverse of :meth:`to_dict` (a sidecar's ``material``); unknown keys are ignored."""
+        names = {f.name for f in dataclasses.fields(cls)} - {"ranges"}
+        return cls(**{k: v for k, v in d.items() if k in names},
+                   ranges={k: tuple(v) for k, v in d.get("ranges", {}).items()})
+
     def sample(self, rng) -> "MaterialSpec":
         """One member of the class: every ranged value drawn uniformly from its range (numpy rng)."""
         return dataclasses.replace(self, **{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in sorted(self.ranges.items())})

@@ -69,24 +69,19 @@ def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: 
     """t and B of the sample ``capture(spec, material, view, dose_ml, seed=seed, spp=spp)`` whose
     images used ``gain`` (the sidecar's ``sensor.gain_per_radiance``). Three renders: B, and the
     emitting object in turbid and clean water for ``t_object``."""
-    from ..capture import develop
+    from ..capture import develop, object_in_tank, rendered_spec
     from ..medium import coefficients
     from ..render import sensor as _sensor
     from ..render import variant as _variant
     from ..render.groundtruth import trace
-    from ..render.scene import camera_geometry, load_scene, place_object
+    from ..render.scene import camera_geometry, load_scene
     from ..render.stokes import render_stokes
-    from ..shapes import normalise, object_rotation, resolve
 
     _variant.setup()
-    mesh, _ = resolve(spec.object.shape, spec.source)
-    world = place_object(normalise(mesh, spec.object.size_m),
-                         object_rotation(view, spec.object.yaw_deg, spec.object.tilt_deg), spec.object.offset_m)
+    world = object_in_tank(spec, material, view).world  # the sample's geometry (subdivided when textured)
     turbid, clean = coefficients(spec, dose_ml), coefficients(spec, 0.0)
     cam = camera_geometry(spec)
-    render_spec = spec
-    if spec.camera.mosaic != "off":
-        render_spec = spec.with_overrides({"render.width_px": 2 * spec.width_px, "render.height_px": 2 * spec.height_px})
+    render_spec = rendered_spec(spec)
     scene = load_scene(render_spec, absorber(material), turbid, world, spp=spp, vertex_rgb=None)
     stokes = render_stokes(scene, seed, int(scene.sensors()[0].sampler().sample_count()))
     gt = trace(scene, cam, spec.tank.glass_ior, spec.tank.water_ior)
@@ -114,20 +109,14 @@ def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: 
                      mask=gt.mask.astype(bool), t_object=t_object.astype(np.float32))
 
 
-def material_from_dict(d: dict):
-    from ..materials import MaterialSpec
-    fields = {f.name for f in dataclasses.fields(MaterialSpec)}
-    kw = {k: v for k, v in d.items() if k in fields and k != "ranges"}
-    return MaterialSpec(**kw, ranges={k: tuple(v) for k, v in d.get("ranges", {}).items()})
-
-
 def truth_from_sidecar(sidecar: dict, scene_dir: str | Path | None = None) -> TruthMaps:
     """Recompute a sample's truth from its JSON sidecar (scene spec, material, view, dose, seed, spp,
     gain). ``scene_dir``: where relative paths in the spec (a spectral response CSV) resolve."""
     from ..config import spec_from_dict
+    from ..materials import MaterialSpec
     src = str(Path(scene_dir) / sidecar.get("scene_file", "scene.toml")) if scene_dir else ""
     spec = spec_from_dict(sidecar["scene"], source=src)
-    return compute_truth(spec, material_from_dict(sidecar["material"]), sidecar["view"], float(sidecar["dose_ml"]),
+    return compute_truth(spec, MaterialSpec.from_dict(sidecar["material"]), sidecar["view"], float(sidecar["dose_ml"]),
                          seed=int(sidecar["seed"]), spp=int(sidecar["spp"]),
                          gain=float(sidecar["sensor"]["gain_per_radiance"]))
 
