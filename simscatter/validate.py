@@ -169,6 +169,26 @@ def frame_dop(S, mask) -> float:
     return float(np.hypot(v[1], v[2]) / v[0]) if v[0] > 0 else 0.0
 
 
+def agreement(E, R, se) -> dict:
+    """Eq. 1's S0 (``E``) against a render's (``R``, standard error ``se``), all (H, W, 4): the pixels
+    with enough signal (``mask``: Eq. 1 above SIGNAL_FRACTION x its median, the render's relative
+    standard error below MAX_REL_SE), the per-pixel relative error ``rel`` and its statistics there,
+    the mean |error| the noise alone would give, the frame-level bias and the frame DoP difference."""
+    e0, r0 = E[..., 0], R[..., 0]
+    rel_se = np.divide(se[..., 0], r0, out=np.full_like(r0, np.inf), where=r0 > 0)
+    mask = (e0 > SIGNAL_FRACTION * np.median(e0)) & (rel_se < MAX_REL_SE) & (e0 > 0)
+    rel = np.divide(r0 - e0, e0, out=np.zeros_like(e0), where=e0 > 0)
+    a = np.abs(rel[mask])
+    nan = float("nan")
+    return {"mask": mask, "rel": rel, "n_pixels": int(mask.sum()),
+            "mean_rel_err": float(a.mean()) if a.size else nan,
+            "p95_rel_err": float(np.percentile(a, 95)) if a.size else nan,
+            "noise_mean_rel_err": float(np.sqrt(2 / np.pi) * np.sqrt(np.mean(rel_se[mask] ** 2))) if a.size else nan,
+            "bias": float(r0[mask].sum() / e0[mask].sum() - 1.0) if a.size else nan,
+            "noise_ratio": float(np.sqrt(np.mean(rel[mask] ** 2) / np.mean(rel_se[mask] ** 2))) if a.size else nan,
+            "dop_diff": abs(frame_dop(R, mask) - frame_dop(E, mask))}
+
+
 @dataclass
 class DoseResult:
     dose_ml: float
@@ -216,24 +236,15 @@ def compare_dose(spec, dose_ml: float, light, st: Settings) -> DoseResult:
     else:                                  # spp_full = 0: no full render (tests of Eq. 1 alone)
         F = np.zeros_like(R)
     t_full = time.perf_counter() - t0
-    e0, r0 = E[..., 0], R[..., 0]
-    rel_se = np.divide(se[..., 0], r0, out=np.full_like(r0, np.inf), where=r0 > 0)
-    mask = (e0 > SIGNAL_FRACTION * np.median(e0)) & (rel_se < MAX_REL_SE) & (e0 > 0)
-    rel = np.divide(r0 - e0, e0, out=np.zeros_like(e0), where=e0 > 0)
-    a = np.abs(rel[mask])
+    ag = agreement(E, R, se)
+    mask, rel, r0 = ag.pop("mask"), ag.pop("rel"), R[..., 0]
     excess = np.divide(F[..., 0], r0, out=np.zeros_like(r0), where=r0 > 0)
     dop_e, dop_r = eq1.dop(E), eq1.dop(R)
     return DoseResult(
         dose_ml=float(dose_ml), sigma_s_550_per_m=med.at("sigma_s_per_m", 550.0),
         sigma_t_550_per_m=med.at("sigma_s_per_m", 550.0) + med.at("sigma_a_per_m", 550.0),
-        n_pixels=int(mask.sum()), signal_fraction=float(mask.mean()),
-        mean_rel_err=float(a.mean()) if a.size else float("nan"),
-        p95_rel_err=float(np.percentile(a, 95)) if a.size else float("nan"),
-        noise_mean_rel_err=float(np.sqrt(2 / np.pi) * np.sqrt(np.mean(rel_se[mask] ** 2))) if a.size else float("nan"),
-        bias=float(r0[mask].sum() / e0[mask].sum() - 1.0),
-        noise_ratio=float(np.sqrt(np.mean(rel[mask] ** 2) / np.mean(rel_se[mask] ** 2))) if a.size else float("nan"),
+        **ag, signal_fraction=float(mask.mean()),
         dop_eq1=frame_dop(E, mask), dop_single=frame_dop(R, mask), dop_full=frame_dop(F, mask),
-        dop_diff=abs(frame_dop(R, mask) - frame_dop(E, mask)),
         pixel_dop_mean_abs_diff=float(np.mean(np.abs(dop_r - dop_e)[mask])),
         ms_excess=float(F[..., 0][mask].sum() / r0[mask].sum()),
         ms_excess_p05=float(np.percentile(excess[mask], 5)), ms_excess_p95=float(np.percentile(excess[mask], 95)),
@@ -368,20 +379,12 @@ def compare_rig_dose(spec, dose_ml: float, st: Settings, shares: bool = True) ->
     R, se = render_mean_se(scene, seeds, st.rig_spp)
     t_r = time.perf_counter() - t0
     del scene
-    e0, r0 = E[..., 0], R[..., 0]
-    rel_se = np.divide(se[..., 0], r0, out=np.full_like(r0, np.inf), where=r0 > 0)
-    mask = (e0 > SIGNAL_FRACTION * np.median(e0)) & (rel_se < MAX_REL_SE) & (e0 > 0)
-    rel = np.divide(r0 - e0, e0, out=np.zeros_like(e0), where=e0 > 0)
-    a = np.abs(rel[mask])
+    ag = agreement(E, R, se)
+    mask, rel = ag.pop("mask"), ag.pop("rel")
+    del ag["noise_ratio"]
     return RigDoseResult(
         dose_ml=float(dose_ml), sigma_t_550_per_m=med.at("sigma_s_per_m", 550.0) + med.at("sigma_a_per_m", 550.0),
-        n_pixels=int(mask.sum()),
-        mean_rel_err=float(a.mean()) if a.size else float("nan"),
-        p95_rel_err=float(np.percentile(a, 95)) if a.size else float("nan"),
-        noise_mean_rel_err=float(np.sqrt(2 / np.pi) * np.sqrt(np.mean(rel_se[mask] ** 2))) if a.size else float("nan"),
-        bias=float(r0[mask].sum() / e0[mask].sum() - 1.0) if a.size else float("nan"),
-        dop_eq1=frame_dop(E, mask), dop_render=frame_dop(R, mask),
-        dop_diff=abs(frame_dop(R, mask) - frame_dop(E, mask)),
+        **ag, dop_eq1=frame_dop(E, mask), dop_render=frame_dop(R, mask),
         backdrop_share=share_b, panel_share=share_p, eq1_s=t_eq1, render_s=t_r,
         maps={"eq1": E, "render": R, "se": se, "mask": mask, "rel": rel, "backdrop": table})
 
