@@ -144,11 +144,11 @@ def test_fresnel_chain_matches_mitsuba_dielectrics(quick_tank, mi_dr):
     checked = 0
     for P, Y, n in cases:
         P, Y, n = mi.Point3f(*P), mi.Point3f(*Y), mi.Vector3f(*map(float, n))
-        geo = integ._wall_geometry(P, Y, n, hi, ho)
+        geo = integ.conn.wall_geometry(P, Y, n, hi, ho)
         if not bool(geo["ok"][0]):
             continue
         checked += 1
-        chain = integ._chain(geo, n, wl)
+        chain = integ.conn.chain(geo, n, wl)
         sin_g = float(geo["s"][0]) / N_G
         d_g = mi.Vector3f(sin_g * geo["u"] + float(np.sqrt(1 - sin_g ** 2)) * n)
         M1, d1 = _dielectric_chain(mi, dr, shapes["water"], geo["q1"], n, geo["d_w"], wl)

@@ -139,56 +139,32 @@ def _class(variant: str):
     import drjit as dr
     import mitsuba as mi
 
-    class TankIntegrator(mi.SamplingIntegrator):
-        def __init__(self, props):
-            mi.SamplingIntegrator.__init__(self, props)
-            self.max_depth = int(props.get("max_depth", -1))
-            self.rr_depth = int(props.get("rr_depth", 5))
-            self.n_w = float(props.get("water_ior", 1.333))
-            self.n_g = float(props.get("glass_ior", 1.5))
-            self.n_a = float(props.get("air_ior", 1.000277))
-            # switches for tests and benchmarks; both on is the integrator
-            self.wall_nee = bool(props.get("wall_nee", True))
-            self.spectral_mis = bool(props.get("spectral_mis", True))
-            if self.max_depth < -1 or self.max_depth == 0:
-                raise ValueError(f"{PLUGIN}: max_depth must be -1 (unlimited) or >= 1")
+    class WallConnection:
+        """The refracted connection from a point in the water to a point outside the tank through
+        one planar wall (module docstring), for the indices of refraction it was made with."""
 
-        # -- the scene's tank -----------------------------------------------------------------
-        def _tank(self, scene):
-            found = {}
-            for s in scene.shapes():
-                for k, v in IDS.items():
-                    if s.id() == v:
-                        found[k] = s
-            for k in ("glass", "water"):
-                if k not in found:
-                    raise ValueError(f"{PLUGIN}: the scene has no shape '{IDS[k]}' (render/scene.py builds it)")
-            for em in scene.emitters():
-                if mi.has_flag(em.flags(), mi.EmitterFlags.Delta):
-                    raise ValueError(f"{PLUGIN}: a point, spot or directional light ({em}) can only be reached by "
-                                     "next-event estimation, which this integrator does for the ceiling panel only; "
-                                     "render such scenes with volpath")
-            return found
+        def __init__(self, n_w: float, n_g: float, n_a: float):
+            self.n_w, self.n_g, self.n_a = float(n_w), float(n_g), float(n_a)
 
         @staticmethod
-        def _g(geo, n_Y):
+        def g(geo, n_Y):
             """d omega / dA_Y of a connection: the layers' jacobian times cos(theta_Y) / cos(theta_a)."""
             return geo["jac"] * (-dr.dot(geo["d_a"], n_Y)) / geo["cos_a"]
 
-        def _g_estimate(self, P, Y, n_Y, n, hi, ho):
+        def g_estimate(self, P, Y, n_Y, n, hi, ho):
             """d omega / dA_Y through wall n from a one-step solve (0 where it finds no path). The
             wall choice and both MIS weights use this one function of (P, wall, Y)."""
-            geo = self._wall_geometry(P, Y, n, hi, ho, steps=1, check=False)
-            g = self._g(geo, n_Y)
+            geo = self.wall_geometry(P, Y, n, hi, ho, steps=1, check=False)
+            g = self.g(geo, n_Y)
             return dr.select(geo["ok"] & (g > 0), g, 0.0)
 
-        def _wall_probs(self, P, Y, n_Y, hi, ho):
+        def wall_probs(self, P, Y, n_Y, hi, ho):
             """Probabilities of the walls a connection P -> Y is tried through, and their one-step
             estimates: proportional to the estimate, plus 2% of the largest for every wall whose
             outer half-space holds Y (the only ones that can carry a connection). A deterministic
             function of (P, Y), positive wherever a connection can exist, so the choice is unbiased
             however rough the estimate."""
-            est = [self._g_estimate(P, Y, n_Y, _axis_vec(mi, axis, sign), hi, ho) for axis, sign in WALLS]
+            est = [self.g_estimate(P, Y, n_Y, _axis_vec(mi, axis, sign), hi, ho) for axis, sign in WALLS]
             cand = [sign * Y[axis] > ho[axis] for axis, sign in WALLS]
             g_max = dr.maximum(dr.maximum(dr.maximum(est[0], est[1]), dr.maximum(est[2], est[3])), est[4])
             floor = dr.maximum(0.02 * g_max, 1e-6)
@@ -197,14 +173,14 @@ def _class(variant: str):
             return [x / dr.maximum(total, 1e-30) for x in w], est
 
         @staticmethod
-        def _mis_pdf(g_est):
+        def mis_pdf(g_est):
             """The connection's solid-angle density / p_A as the MIS weights see it, from the one-step
             estimate: the weights of the connection and of path sampling are the same function of
             the path, so they sum to 1 whatever its error (the connection's own estimate divides by
             its exact density); no one-step path gives 1e20, the whole weight to the connection."""
             return dr.select(g_est > 0, dr.rcp(dr.maximum(g_est, 1e-20)), 1e20)
 
-        def _wall_geometry(self, P, Y, n, hi, ho, steps=NEWTON_STEPS, check=True):
+        def wall_geometry(self, P, Y, n, hi, ho, steps=NEWTON_STEPS, check=True):
             """The refracted connection P -> Y through the wall with outward normal n (one of
             +-x, +y, +-z per lane): dict of validity, d omega / dA_perp (module docstring), the
             directions in water, glass and air, the inner-face point and the cosines."""
@@ -236,7 +212,7 @@ def _class(variant: str):
                     "h_w": h_w, "q1": q1, "q2": q2,
                     "d_w": (s / self.n_w) * u + cos_w * n, "d_a": (s / self.n_a) * u + cos_a * n}
 
-        def _chain(self, geo, n, wavelengths):
+        def chain(self, geo, n, wavelengths):
             """The two interfaces' transmitted lobes applied to unpolarized light, as Stokes vector
             in the basis of the light arriving at P (direction -d_w). Both interfaces share the
             plane of incidence, so Mitsuba's Fresnel transmission matrices (``mueller.
@@ -254,10 +230,10 @@ def _class(variant: str):
             R = mi.mueller.rotate_stokes_basis(fwd, s_axis, mi.mueller.stokes_basis(fwd))
             return [(R[i, 0] * v[0] + R[i, 1] * v[1]) * k for i in range(4)]
 
-        def _connect_water(self, scene, tank, P, spawn_p, Y, n_Y, wavelengths, hi, ho, u_wall, active):
+        def connect(self, scene, tank, P, spawn_p, Y, n_Y, wavelengths, hi, ho, u_wall, active):
             """The refracted connection from P (in water) to Y: (direction at P, direction at Y,
             solid-angle pdf / p_A, water path length, chain Stokes vector, visible)."""
-            probs, est = self._wall_probs(P, Y, n_Y, hi, ho)
+            probs, est = self.wall_probs(P, Y, n_Y, hi, ho)
             n, p_w, g_est, acc = mi.Vector3f(_axis_vec(mi, *WALLS[0])), probs[0], est[0], probs[0]
             for (axis, sign), pk, ek in zip(WALLS[1:], probs[1:], est[1:]):
                 take = (u_wall >= acc) & (pk > 0)
@@ -265,8 +241,8 @@ def _class(variant: str):
                 p_w = dr.select(take, pk, p_w)
                 g_est = dr.select(take, ek, g_est)
                 acc = acc + pk
-            geo = self._wall_geometry(P, Y, n, hi, ho)
-            g = self._g(geo, n_Y)
+            geo = self.wall_geometry(P, Y, n, hi, ho)
+            g = self.g(geo, n_Y)
             active = active & geo["ok"] & (g > 0) & (p_w > 0)
             # occlusion: P -> Q1 in water (the object), Q2 -> Y in air (the backdrop): the first
             # shapes met must be the water's boundary and the panel (no epsilon on the distance)
@@ -275,9 +251,41 @@ def _class(variant: str):
             vis = active & hit1.is_valid() & (hit1.shape == mi.ShapePtr(tank["water"]))
             hit2 = scene.ray_intersect_preliminary(mi.Ray3f(geo["q2"] + n * 1e-5, geo["d_a"]), vis)
             vis &= hit2.is_valid() & (hit2.shape == mi.ShapePtr(tank["ceiling"]))
-            chain = self._chain(geo, n, wavelengths)
+            chain = self.chain(geo, n, wavelengths)
             pdf = dr.select(active, p_w / g, 0.0)
-            return d_w, geo["d_a"], pdf, self._mis_pdf(g_est), geo["h_w"] / geo["cos_w"], chain, vis
+            return d_w, geo["d_a"], pdf, self.mis_pdf(g_est), geo["h_w"] / geo["cos_w"], chain, vis
+
+    class TankIntegrator(mi.SamplingIntegrator):
+        def __init__(self, props):
+            mi.SamplingIntegrator.__init__(self, props)
+            self.max_depth = int(props.get("max_depth", -1))
+            self.rr_depth = int(props.get("rr_depth", 5))
+            self.n_w = float(props.get("water_ior", 1.333))
+            self.n_g = float(props.get("glass_ior", 1.5))
+            self.n_a = float(props.get("air_ior", 1.000277))
+            # switches for tests and benchmarks; both on is the integrator
+            self.wall_nee = bool(props.get("wall_nee", True))
+            self.spectral_mis = bool(props.get("spectral_mis", True))
+            self.conn = WallConnection(self.n_w, self.n_g, self.n_a)
+            if self.max_depth < -1 or self.max_depth == 0:
+                raise ValueError(f"{PLUGIN}: max_depth must be -1 (unlimited) or >= 1")
+
+        # -- the scene's tank -----------------------------------------------------------------
+        def _tank(self, scene):
+            found = {}
+            for s in scene.shapes():
+                for k, v in IDS.items():
+                    if s.id() == v:
+                        found[k] = s
+            for k in ("glass", "water"):
+                if k not in found:
+                    raise ValueError(f"{PLUGIN}: the scene has no shape '{IDS[k]}' (render/scene.py builds it)")
+            for em in scene.emitters():
+                if mi.has_flag(em.flags(), mi.EmitterFlags.Delta):
+                    raise ValueError(f"{PLUGIN}: a point, spot or directional light ({em}) can only be reached by "
+                                     "next-event estimation, which this integrator does for the ceiling panel only; "
+                                     "render such scenes with volpath")
+            return found
 
         @dr.syntax
         def sample(self, scene, sampler, ray_, medium=None, active=True):
@@ -285,6 +293,7 @@ def _class(variant: str):
             import mitsuba as mi
             UnpolSpec = mi.UnpolarizedSpectrum
             tank = self._tank(scene)
+            conn = self.conn
             water, glass = tank["water"], tank["glass"]
             ceiling = tank.get("ceiling")
             panel_emitter = ceiling.emitter() if ceiling is not None else None
@@ -356,7 +365,7 @@ def _class(variant: str):
                     wall_path = on_panel & vert_water & (chain_n == 2)
                     air_path = on_panel & ~vert_water & (chain_n == 0)
                     cos_y = -dr.dot(ray.d, si.n)
-                    p_conn = dr.select(wall_path, self._mis_pdf(self._g_estimate(vert_p, si.p, si.n, chain_normal, hi, ho)),
+                    p_conn = dr.select(wall_path, conn.mis_pdf(conn.g_estimate(vert_p, si.p, si.n, chain_normal, hi, ho)),
                                        dr.square(si.t) * dr.rcp(dr.maximum(cos_y, 1e-12))) * p_area
                     use_mis = (wall_path | air_path) & (cos_y > 0) & use_nee
                     denom = dr.select(use_mis, r_u + r_l * p_conn, r_u)
@@ -386,49 +395,52 @@ def _class(variant: str):
                 # --- next-event estimation to the ceiling panel
                 if use_nee:
                     nee = vertex & (depth + 3 <= max_depth)
-                    ps = ceiling.sample_position(ray.time, mi.Point2f(rng.next_float32(), rng.next_float32()), nee)
-                    u_wall = rng.next_float32()
 
                     def spawn_p(d):
                         return dr.select(scatter, mei.p, si.spawn_ray(d).o)
 
-                    nee_w = nee & in_water
-                    d_w, d_aw, pdf_w, mis_w, dist_w, chain_w, vis_w = self._connect_water(
-                        scene, tank, P, spawn_p, ps.p, ps.n, wl, hi, ho, u_wall, nee_w)
-                    # vertices in air (the backdrop): a straight shadow ray; its first hit must be the panel
-                    to_y = ps.p - P
-                    dist_a = dr.norm(to_y)
-                    d_a = to_y / dist_a
-                    cos_ya = -dr.dot(d_a, ps.n)
-                    nee_a = nee & ~in_water & (cos_ya > 0)
-                    hit_a = scene.ray_intersect_preliminary(si.spawn_ray(d_a), nee_a)
-                    vis_a = nee_a & hit_a.is_valid() & (hit_a.shape == mi.ShapePtr(ceiling))
-                    wo = dr.select(in_water, d_w, d_a)
-                    d_arrive = dr.select(in_water, d_aw, d_a)
-                    pdf_direct = dr.square(dist_a) * dr.rcp(dr.maximum(cos_ya, 1e-12))
-                    pdf_c = dr.select(in_water, pdf_w, pdf_direct) * p_area
-                    pdf_m = dr.select(in_water, mis_w, pdf_direct) * p_area      # for the MIS weight
-                    vis = dr.select(in_water, vis_w, vis_a)
-                    chain = [dr.select(in_water, chain_w[i], 1.0 if i == 0 else 0.0) for i in range(4)]
-                    tr_c = dr.select(in_water, dr.exp(-sig_t * dist_w), 1.0)
-                    # the light leaving Y along -d_arrive
-                    si_y = mi.SurfaceInteraction3f(ps, wl)
-                    si_y.wi = si_y.to_local(-d_arrive)
-                    Le_y = panel_emitter.eval(si_y, vis)
-                    # the vertex's Mueller matrix and direction densities per wavelength
-                    M_ph, pdf_ph = phase.eval_pdf(pctx, mei, wo, vis & scatter)
-                    wo_l = si.to_local(wo)
-                    f_s, p_s = bsdf.eval_pdf(ctx, si, wo_l, vis & smooth)
-                    f_s = si.to_world_mueller(f_s, -wo_l, si.wi)
-                    f_v = dr.select(scatter, M_ph, f_s)
-                    p_dir = dr.select(scatter, M_ph[0, 0], UnpolSpec(p_s)) * tr_c  # survival to the wall
-                    if not self.spectral_mis:
-                        p_dir = UnpolSpec(p_dir[0])
-                    v = _matvec(T, _matvec(f_v, chain))
-                    den_c = _mean4(r_u * (pdf_m + p_dir))
-                    # (a black BSDF may report a NaN pdf: such lanes contribute nothing)
-                    w_c = dr.select(vis & (pdf_c > 0) & (den_c > 0), Le_y[0, 0] * tr_c * pdf_m / (pdf_c * den_c), 0.0)
-                    L0, L1, L2, L3 = L0 + v[0] * w_c, L1 + v[1] * w_c, L2 + v[2] * w_c, L3 + v[3] * w_c
+                    u_y = mi.Point2f(rng.next_float32(), rng.next_float32())
+                    u_wall = rng.next_float32()
+                    if nee:   # symbolic: packets with no vertex skip the connection
+                        ps = ceiling.sample_position(ray.time, u_y, nee)
+
+                        nee_w = nee & in_water
+                        d_w, d_aw, pdf_w, mis_w, dist_w, chain_w, vis_w = conn.connect(
+                            scene, tank, P, spawn_p, ps.p, ps.n, wl, hi, ho, u_wall, nee_w)
+                        # vertices in air (the backdrop): a straight shadow ray; its first hit must be the panel
+                        to_y = ps.p - P
+                        dist_a = dr.norm(to_y)
+                        d_a = to_y / dist_a
+                        cos_ya = -dr.dot(d_a, ps.n)
+                        nee_a = nee & ~in_water & (cos_ya > 0)
+                        hit_a = scene.ray_intersect_preliminary(si.spawn_ray(d_a), nee_a)
+                        vis_a = nee_a & hit_a.is_valid() & (hit_a.shape == mi.ShapePtr(ceiling))
+                        wo = dr.select(in_water, d_w, d_a)
+                        d_arrive = dr.select(in_water, d_aw, d_a)
+                        pdf_direct = dr.square(dist_a) * dr.rcp(dr.maximum(cos_ya, 1e-12))
+                        pdf_c = dr.select(in_water, pdf_w, pdf_direct) * p_area
+                        pdf_m = dr.select(in_water, mis_w, pdf_direct) * p_area      # for the MIS weight
+                        vis = dr.select(in_water, vis_w, vis_a)
+                        chain = [dr.select(in_water, chain_w[i], 1.0 if i == 0 else 0.0) for i in range(4)]
+                        tr_c = dr.select(in_water, dr.exp(-sig_t * dist_w), 1.0)
+                        # the light leaving Y along -d_arrive
+                        si_y = mi.SurfaceInteraction3f(ps, wl)
+                        si_y.wi = si_y.to_local(-d_arrive)
+                        Le_y = panel_emitter.eval(si_y, vis)
+                        # the vertex's Mueller matrix and direction densities per wavelength
+                        M_ph, pdf_ph = phase.eval_pdf(pctx, mei, wo, vis & scatter)
+                        wo_l = si.to_local(wo)
+                        f_s, p_s = bsdf.eval_pdf(ctx, si, wo_l, vis & smooth)
+                        f_s = si.to_world_mueller(f_s, -wo_l, si.wi)
+                        f_v = dr.select(scatter, M_ph, f_s)
+                        p_dir = dr.select(scatter, M_ph[0, 0], UnpolSpec(p_s)) * tr_c  # survival to the wall
+                        if not self.spectral_mis:
+                            p_dir = UnpolSpec(p_dir[0])
+                        v = _matvec(T, _matvec(f_v, chain))
+                        den_c = _mean4(r_u * (pdf_m + p_dir))
+                        # (a black BSDF may report a NaN pdf: such lanes contribute nothing)
+                        w_c = dr.select(vis & (pdf_c > 0) & (den_c > 0), Le_y[0, 0] * tr_c * pdf_m / (pdf_c * den_c), 0.0)
+                        L0, L1, L2, L3 = L0 + v[0] * w_c, L1 + v[1] * w_c, L2 + v[2] * w_c, L3 + v[3] * w_c
 
                 # --- direction sampling: the phase function in the medium, the BSDF on surfaces
                 wo_p, w_p, pdf_p = phase.sample(pctx, mei, rng.next_float32(), mi.Point2f(rng.next_float32(), rng.next_float32()), scatter)
@@ -490,6 +502,7 @@ def _class(variant: str):
         def to_string(self):
             return f"TankIntegrator[max_depth={self.max_depth}, wall_nee={self.wall_nee}]"
 
+    TankIntegrator.Connection = WallConnection
     return TankIntegrator
 
 
