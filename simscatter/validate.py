@@ -82,7 +82,7 @@ class Settings:
     sk_spp: int = 256
     rig_width_px: int = 48        # Eq. 1 with the rig's lights against simscatter_single
     rig_height_px: int = 40
-    rig_spp: int = 2048           # per seed (n_seeds seeds)
+    rig_spp: int = 4096           # per seed (n_seeds seeds): 2048 gave 2.3% noise alone at 10 ml, 3.3% error
     rig_supersample: int = 1
     rig_nodes: int = 6
     rig_dirs: int = 512
