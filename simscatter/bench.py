@@ -107,8 +107,10 @@ INTEGRATORS = (("volpath", "volpath", None),
 
 
 def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(11, 12)):
-    """Two seeds of S0 after a warm-up render (kernel compiled): (seconds per render, relative
-    noise on the object and on the backdrop, as :func:`_noise`, and the region means)."""
+    """Two seeds of S0 after a warm-up render (kernel compiled): (wall-clock and CPU seconds per
+    render, relative noise on the object and on the backdrop, as :func:`_noise`, and the region
+    means). CPU seconds (every thread of the process) stay comparable when other work shares the
+    machine; wall-clock seconds do not."""
     from .render import sensor, tank
     from .render.groundtruth import trace
     from .render.scene import camera_geometry, load_scene as build
@@ -120,12 +122,12 @@ def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(1
         extra = {"integrator": sensor.integrator_dict(inner, *sensor.scene_response(s))}
     scene = build(s, material, coefficients(s, dose_ml), _front_mesh(s), spp=spp, extra=extra)
     render_stokes(scene, 1, 1)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     a, b = (render_stokes(scene, seed, spp)[..., 0] for seed in seeds)
-    dt = (time.perf_counter() - t0) / 2
+    dt, dc = (time.perf_counter() - t0) / 2, (time.process_time() - c0) / 2
     mask = trace(scene, camera_geometry(s), s.tank.glass_ior, s.tank.water_ior).mask
     rel = lambda m: float(np.std((a - b)[m]) / np.sqrt(2) / max(0.5 * (a[m] + b[m]).mean(), 1e-12))
-    return {"s": dt, "object": rel(mask), "backdrop": rel(~mask),
+    return {"s": dt, "cpu_s": dc, "object": rel(mask), "backdrop": rel(~mask),
             "mean_object": float(0.5 * (a + b)[mask].mean()), "mean_backdrop": float(0.5 * (a + b)[~mask].mean())}
 
 
@@ -141,15 +143,16 @@ def _integrator_bench(args) -> None:
     print(f"## Integrator benchmark ({info.variant}, {info.threads} threads)\n")
     print(f"{args.width}x{args.height}, {args.spp} spp ({spec.render.sampler}), default rig, "
           f"{spec.object.shape} ({material.name}), front view, camera noise off; noise = relative per-pixel "
-          "std of S0 from two seeds; efficiency = 1 / (time x variance), relative to volpath\n")
-    print("| dose ml | integrator | s per render | M samples/s | noise object | noise backdrop "
-          "| efficiency object | efficiency backdrop | mean S0 object / backdrop |\n|---|---|---|---|---|---|---|---|---|")
+          "std of S0 from two seeds; efficiency = 1 / (CPU time x variance), relative to volpath (CPU seconds "
+          "of the process, which stay comparable when other work shares the machine)\n")
+    print("| dose ml | integrator | s per render | CPU s per render | M samples per CPU s | noise object | noise backdrop "
+          "| efficiency object | efficiency backdrop | mean S0 object / backdrop |\n|---|---|---|---|---|---|---|---|---|---|")
     for dose in args.doses:
         runs = {label: _integrator_run(spec, material, dose, integ, sw, args.spp) for label, integ, sw in INTEGRATORS}
         ref = runs["volpath"]
         for label, r in runs.items():
-            eff = [(ref["s"] * ref[k] ** 2) / (r["s"] * r[k] ** 2) for k in ("object", "backdrop")]
-            print(f"| {dose:g} | {label} | {r['s']:.2f} | {px * args.spp / r['s'] / 1e6:.3f} | {r['object']:.3f} | "
+            eff = [(ref["cpu_s"] * ref[k] ** 2) / (r["cpu_s"] * r[k] ** 2) for k in ("object", "backdrop")]
+            print(f"| {dose:g} | {label} | {r['s']:.2f} | {r['cpu_s']:.2f} | {px * args.spp / r['cpu_s'] / 1e6:.3f} | {r['object']:.3f} | "
                   f"{r['backdrop']:.3f} | {eff[0]:.2f}x | {eff[1]:.2f}x | "
                   f"{r['mean_object']:.4f} / {r['mean_backdrop']:.4f} |")
     print()

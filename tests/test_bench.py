@@ -18,4 +18,4 @@ def test_integrator_bench_reports_every_integrator(capsys, variant):
     out = capsys.readouterr().out
     rows = [l for l in out.splitlines() if l.startswith("| 30 |")]
     assert [r.split("|")[2].strip() for r in rows] == [label for label, _, _ in INTEGRATORS]
-    assert float(re.search(r"\| 30 \| volpath \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| ([0-9.]+)x", out).group(1)) == 1.0
+    assert float(re.search(r"\| 30 \| volpath \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| ([0-9.]+)x", out).group(1)) == 1.0
