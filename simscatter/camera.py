@@ -4,7 +4,7 @@ Input is the grayscale Stokes render (S0, S1, S2 in radiance units); output the 
 images as image values in [0, 1] (1 = full well), exactly what the dataset stores.
 
 - Micro-polarizers with a finite extinction ratio ER (pass/block transmittance; IMX250MZR ~300:1 at
-  525 nm, optics-reference.md) are partial linear polarizers with principal transmittances 1 and
+  525 nm in the rig, ``camera.extinction_ratio`` in scenes/mus_polar3d.toml) are partial linear polarizers with principal transmittances 1 and
   1/ER: I_t = 0.5 [(1 + 1/ER) S0 + (1 - 1/ER)(S1 cos 2t + S2 sin 2t)]. ER = inf gives the ideal
   images exactly; the DoP computed from the four images shrinks by (ER - 1) / (ER + 1).
 - Division-of-focal-plane mosaic: each sensor pixel sits behind one polarizer of the 2x2 pattern
@@ -38,7 +38,7 @@ def analyzer_images(stokes: np.ndarray, extinction_ratio=(np.inf,) * 4) -> np.nd
     return (1.0 - leak) * four_angles(stokes) + leak * stokes[..., 0, None]
 
 
-def dop_factor(extinction_ratio: float) -> float:
+def dolp_scale(extinction_ratio: float) -> float:
     """How much a polarizer of this extinction ratio scales the measured DoP: (ER - 1) / (ER + 1)."""
     return 1.0 if np.isinf(extinction_ratio) else (extinction_ratio - 1.0) / (extinction_ratio + 1.0)
 
@@ -73,12 +73,13 @@ def split(raw: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SensorNoise:
-    """Sensor noise in electrons [e-]; ``exposure_s`` only scales the dark current."""
-    full_well_e: float = 10500.0         # IMX250 ~10.5 ke- (optics-reference.md, estimate)
-    read_noise_e: float = 3.0            # ~3 e- (same source, estimate)
-    dark_current_e_per_s: float = 2.0    # [A] a few e-/s at room temperature for this CMOS class
-    exposure_s: float = 0.02             # [A]
-    bit_depth: int = 12                  # 12-bit ADC [D]
+    """Sensor noise in electrons [e-]; ``exposure_s`` only scales the dark current. Built from the
+    scene's camera by :func:`from_spec`."""
+    full_well_e: float             # the values and their sources: the scene's [camera] section
+    read_noise_e: float            # (simscatter/config.py CameraSpec; scenes/mus_polar3d.toml)
+    dark_current_e_per_s: float
+    exposure_s: float
+    bit_depth: int
 
     def __post_init__(self):
         for name in ("full_well_e", "read_noise_e", "dark_current_e_per_s", "exposure_s"):

@@ -312,7 +312,8 @@ def evaluate(dataset_dir, method_names, predictor_names, out_dir, make_truth, en
             # they write into the dataset: hold its lock too (a sweep writing there refuses this)
             held.enter_context(writing(Path(dataset_dir)))
         if make_truth:
-            ev.make_truth(dataset_dir, paths, log=click.echo)
+            from .simulate.truth import make_truth
+            make_truth(dataset_dir, paths, log=click.echo)
         res = ev.evaluate(dataset_dir, methods, preds, out_dir, heatmaps=heatmaps, enhance=enhance,
                           log=click.echo)
     n_fail = sum(r["status"] == "failed" for r in res.image_rows + res.normal_rows)

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import optics
 from .config import SceneSpec, SpecError
-from .render.phase import PhaseTable
+from .optics.phase_table import PhaseTable
 
 #: Mitsuba's spectral range [nm]. The optics tables start at 380 nm; shorter wavelengths reuse the
 #: 380 nm values (CIE weights there are < 0.01% of the peak).
@@ -66,14 +66,6 @@ class MediumCoefficients:
     def at(self, name: str, wavelength_nm: float) -> float:
         return float(np.interp(wavelength_nm, self.wavelength_nm, np.asarray(getattr(self, name))))
 
-    def phase_dict(self) -> dict:
-        """The Mitsuba phase function of this medium."""
-        if self.phase_model == "mie" and self.phase_table is not None:
-            return self.phase_table.to_props()
-        if self.phase_model == "mie":
-            return {"type": "isotropic"}  # clear water: nothing scatters, the phase is never used
-        return {"type": "hg", "g": self.phase_g}
-
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "phase_key"}
         for k in ("wavelength_nm", "sigma_s_per_m", "sigma_a_per_m", "g"):
@@ -81,10 +73,10 @@ class MediumCoefficients:
         t = self.phase_table
         d["phase"] = {"model": self.phase_model, "polarizing": self.phase_model == "mie",
                       "mu_nodes": int(t.mu.size) if t is not None else 0,
-                      "dop_single_scatter_90deg": ({f"{w:g}_nm": float(np.interp(w, t.wavelength_nm, t.dop(0.0)[:, 0]))
+                      "dop_single_scatter_90deg": ({f"{w:g}_nm": float(np.interp(w, t.wavelength_nm,
+                                                                                  t.single_scatter_dolp(0.0)[:, 0]))
                                                     for w in (450.0, 550.0, 650.0)} if t is not None else {})}
-        d["summary"] = {f"{w:g}_nm": {k: self.at(k, w) for k in ("sigma_s_per_m", "sigma_a_per_m", "g")}
-                        | {"sigma_t_per_m": self.at("sigma_s_per_m", w) + self.at("sigma_a_per_m", w)}
+        d["summary"] = {f"{w:g}_nm": {k: self.at(k, w) for k in ("sigma_s_per_m", "sigma_a_per_m", "g", "sigma_t_per_m")}
                         for w in (450.0, 550.0, 650.0)}
         return d
 
@@ -146,10 +138,20 @@ def calibration(spec: SceneSpec, stock=None):
     return res.concentration_scale, res.base_ntu, res
 
 
+def check_dose(spec: SceneSpec, dose_ml: float) -> float:
+    """``dose_ml`` as a float if the scene's tank can take it (finite, 0 to the water volume [ml]),
+    else SpecError: the optics' own check (:func:`simscatter.optics.check_volumes`), early."""
+    try:
+        return optics.check_volumes(dose_ml, spec.water_volume_ml)[0]
+    except ValueError as exc:
+        raise _bad(exc) from None
+
+
 def coefficients(spec: SceneSpec, dose_ml: float, stock=None, scale: float | None = None,
                  base_ntu: float | None = None) -> MediumCoefficients:
-    if not (np.isfinite(dose_ml) and dose_ml >= 0.0):
-        raise SpecError(f"dose_ml = {dose_ml} must be a finite number >= 0")
+    """The medium of ``dose_ml`` [ml] of the scene's stock (or ``stock``) in its tank, on the render's
+    wavelength grid. ``scale`` and ``base_ntu`` override the scene's calibration. A dose the tank
+    cannot take is a SpecError (from the optics' check)."""
     stock = stock or stock_for(spec)
     if scale is None:
         scale, base, _ = calibration(spec, stock)

@@ -23,6 +23,8 @@ import dataclasses
 
 import numpy as np
 
+from .simulate import Shot, absorber, develop
+
 KEYS = ("I_diffuse_render", "I_specular_render")
 
 CONVENTIONS = {
@@ -35,32 +37,22 @@ CONVENTIONS = {
 
 def separation_stokes(spec, material, view: str, dose_ml: float, *, seed: int, spp: int) -> dict:
     """The three Stokes renders {"diffuse", "specular", "absorber"}: (h, w, 4) each."""
-    from .capture import object_in_tank, rendered_spec
-    from .medium import coefficients
-    from .render import variant
-    from .render.scene import load_scene
-    from .render.stokes import render_stokes
-
-    variant.setup()
-    placed = object_in_tank(spec, material, view)
-    coeffs = coefficients(spec, dose_ml)
-    render_spec = rendered_spec(spec)
-    variants = {
-        "diffuse": (dataclasses.replace(material, specular_weight=0.0), placed.vertex_rgb),
-        "specular": (dataclasses.replace(material, diffuse_albedo=0.0), None),
-        "absorber": (dataclasses.replace(material, diffuse_albedo=0.0, specular_weight=0.0), None),
+    shot = Shot(spec, material, view, dose_ml)
+    variants = {  # (material, with the object's per-vertex albedo)
+        "diffuse": (dataclasses.replace(material, specular_weight=0.0), True),
+        "specular": (dataclasses.replace(material, diffuse_albedo=0.0), False),
+        "absorber": (absorber(material), False),
     }
     stokes = {}
-    for name, (mat, rgb) in variants.items():
-        scene = load_scene(render_spec, mat, coeffs, placed.world, spp=spp, vertex_rgb=rgb)
-        stokes[name] = render_stokes(scene, seed, spp)
+    for name, (mat, albedo) in variants.items():
+        scene = shot.scene(material=mat, albedo=albedo, spp=spp)
+        stokes[name] = shot.render(scene, seed, spp)
         del scene
     return stokes
 
 
 def compute_separation(spec, material, view: str, dose_ml: float, *, seed: int, spp: int, gain: float) -> dict:
     """{key: (H, W, 4) float32} for the sample ``capture(spec, material, view, dose_ml, seed=seed)``."""
-    from .capture import develop
     stokes = separation_stokes(spec, material, view, dose_ml, seed=seed, spp=spp)
     quiet = spec.with_overrides({"camera.noise": "off"})
     out = {}

@@ -36,8 +36,8 @@ def test_finite_extinction_ratio_lowers_dop_by_the_closed_form():
     true = polar.dolp(s)
     for er in (300.0, 20.0, 2.0):
         measured = polar.dolp(polar.stokes_from_images(camera.analyzer_images(s, er)))
-        assert measured == pytest.approx(true * camera.dop_factor(er), rel=1e-9)
-        assert camera.dop_factor(er) == pytest.approx((er - 1) / (er + 1))
+        assert measured == pytest.approx(true * camera.dolp_scale(er), rel=1e-9)
+        assert camera.dolp_scale(er) == pytest.approx((er - 1) / (er + 1))
     # one leaky polarizer: only its own image changes, by the partial-polarizer law
     imgs = camera.analyzer_images(s, [math.inf, 10.0, math.inf, math.inf])
     ideal = polar.four_angles(s)
@@ -81,7 +81,8 @@ def test_sensor_noise_mean_and_variance_match_the_model():
     assert not np.array_equal(sensor.apply(np.full(100, 0.3), 7), sensor.apply(np.full(100, 0.3), 8))
     assert sensor.apply(np.full(10, 3.0), 0).max() == 1.0  # the full well clips
     with pytest.raises(ValueError, match="bit_depth"):
-        camera.SensorNoise(bit_depth=9)
+        camera.SensorNoise(full_well_e=5000.0, read_noise_e=4.0, dark_current_e_per_s=100.0, exposure_s=0.5,
+                           bit_depth=9)
 
 
 def test_auto_exposure_puts_the_clean_highlights_at_target():

@@ -69,7 +69,7 @@ def test_milk_against_frisvad_inputs(name, ref, g_ref):
                                           ("whole_milk", [0.88, 0.69, 0.19], 0.035)])
 def test_single_scattering_dop(name, ref, tol):
     so = optics.stock_optics(name, [550.0])
-    dop = so.dop([90.0, 120.0, 150.0])[0]
+    dop = so.single_scatter_dolp([90.0, 120.0, 150.0])[0]
     np.testing.assert_allclose(dop, ref, atol=tol)
 
 

@@ -32,7 +32,7 @@ def test_table_is_normalised_and_keeps_the_optics(il20):
     t = phase.PhaseTable.from_optics(mo)
     assert 2 * np.pi * np.trapezoid(t.s[..., 0], t.mu, axis=1) == pytest.approx(1.0, abs=1e-12)
     assert t.g == pytest.approx(mo.g, rel=1e-4)
-    assert t.dop(0.0)[:, 0] == pytest.approx(mo.dop(90.0)[:, 0], abs=1e-6)
+    assert t.single_scatter_dolp(0.0)[:, 0] == pytest.approx(mo.single_scatter_dolp(90.0)[:, 0], abs=1e-6)
     # the alias tables reproduce the interval masses exactly
     al = phase._alias_tables(t.s[..., 0])
     n = al.shape[1]
@@ -105,7 +105,7 @@ def test_eval_matches_the_table_at_the_path_wavelengths(variant):
     dr, mi = _mi(variant)
     wl = np.arange(400.0, 801.0, 10.0)
     t = _table("intralipid20", wl)
-    pf = mi.load_dict(t.to_props())
+    pf = mi.load_dict(phase.mie_props(t))
     rng = np.random.default_rng(5)
     n = 200
     wi_np, wi = _directions(mi, rng, n)
@@ -152,7 +152,7 @@ def test_sampling_inverts_the_density_inside_each_interval(variant, il20):
     """Sub-bin check the histogram cannot see: inside its mu interval, a sample sits where the
     linear density's cumulative share equals the uniform it was drawn from."""
     dr, mi = _mi(variant)
-    pf = mi.load_dict(il20.to_props())
+    pf = mi.load_dict(phase.mie_props(il20))
     n = 20000
     rng = np.random.default_rng(2)
     u, w = rng.random(n), rng.random(n)
@@ -175,13 +175,13 @@ def test_sampling_inverts_the_density_inside_each_interval(variant, il20):
 def test_chi2_forward_peaked_milk(variant):
     t = _table("whole_milk", (500.0, 600.0))
     assert t.g.min() > 0.9
-    _chi2(variant, t.to_props(), 555.0)
+    _chi2(variant, phase.mie_props(t), 555.0)
 
 
 def test_chi2_near_isotropic_small_droplets(variant):
     t = _table(None, (500.0, 600.0), dist=optics.LogNormal(0.05, 1.3))
     assert np.abs(t.g).max() < 0.05
-    _chi2(variant, t.to_props(), 523.0)
+    _chi2(variant, phase.mie_props(t), 523.0)
 
 
 def test_chi2_rayleigh(variant):
@@ -218,20 +218,20 @@ def _mean_stokes(mi, scene, seed=1):
 @pytest.mark.parametrize("theta", [60.0, 90.0, 120.0, 150.0])
 def test_single_scattering_dop_is_minus_s12_over_s11(variant, il20, theta):
     dr, mi = _mi(variant)
-    S = _mean_stokes(mi, _beam_scene(mi, il20.to_props(), theta))
-    expected = float(il20.dop(np.cos(np.radians(theta)))[0, 0])
+    S = _mean_stokes(mi, _beam_scene(mi, phase.mie_props(il20), theta))
+    expected = float(il20.single_scatter_dolp(np.cos(np.radians(theta)))[0, 0])
     assert expected > 0.1
     assert np.hypot(S[1], S[2]) / S[0] == pytest.approx(expected, abs=0.02)
     # S12 < 0: polarized perpendicular to the scattering plane (x-z), i.e. along image y: S1 < 0
     assert S[1] < 0 and abs(S[2]) < 0.01 * abs(S[1])
     # full transport in an optically thin cube: multiple scattering barely depolarizes it
-    S = _mean_stokes(mi, _beam_scene(mi, il20.to_props(), theta, sigma_t=0.002, max_depth=-1))
+    S = _mean_stokes(mi, _beam_scene(mi, phase.mie_props(il20), theta, sigma_t=0.002, max_depth=-1))
     assert np.hypot(S[1], S[2]) / S[0] == pytest.approx(expected, abs=0.02)
 
 
 def test_hg_and_depolarized_mie_do_not_polarize(variant, il20):
     dr, mi = _mi(variant)
-    for props in ({"type": "hg", "g": 0.7}, il20.to_props(depolarize=True)):
+    for props in ({"type": "hg", "g": 0.7}, phase.mie_props(il20, depolarize=True)):
         S = _mean_stokes(mi, _beam_scene(mi, props, 90.0))
         assert np.hypot(S[1], S[2]) / S[0] < 1e-4
 
@@ -285,7 +285,7 @@ def test_white_furnace_conserves_energy(variant):
     t = _table("intralipid20", np.arange(400.0, 801.0, 50.0))
     env = {"type": "constant", "radiance": {"type": "spectrum", "value": 1.0}}
     ref = _mean_stokes(mi, _beam_scene(mi, {"type": "isotropic"}, 0.0, sigma_t=1e-6, max_depth=-1, light=env))
-    for props in (t.to_props(), {"type": phase.RAYLEIGH_PLUGIN}):
+    for props in (phase.mie_props(t), {"type": phase.RAYLEIGH_PLUGIN}):
         # optical depth 2 across the cube; deeper, the Mueller-matrix path weights get heavy tails
         S = _mean_stokes(mi, _beam_scene(mi, props, 0.0, sigma_t=1.0, max_depth=-1, spp=1024, light=env))
         assert S[0] == pytest.approx(ref[0], rel=0.01)
@@ -300,7 +300,7 @@ def test_depolarized_mie_renders_what_tabphase_renders(variant, il20):
     from simscatter.render.stokes import render_stokes
     values = ", ".join(f"{v:.9g}" for v in il20.s[0, :, 0])
     kw = dict(sigma_t=1.0, albedo=0.9, max_depth=-1, spp=4096, res=8)
-    ours = _beam_scene(mi, il20.to_props(depolarize=True), 90.0, **kw)
+    ours = _beam_scene(mi, phase.mie_props(il20, depolarize=True), 90.0, **kw)
     theirs = _beam_scene(mi, {"type": "tabphase", "values": values}, 90.0, **kw)
     a, a2, b = render_stokes(ours, 3)[..., 0], render_stokes(ours, 4)[..., 0], render_stokes(theirs, 3)[..., 0]
     noise = np.std(a - a2)          # per-pixel std of a difference of two independent renders
@@ -321,7 +321,7 @@ from simscatter.render import phase
 phase.register()
 mu = np.linspace(-1.0, 1.0, 2049)
 table = phase.PhaseTable.from_optics(optics.stock_optics("intralipid20", [550.0], np.degrees(np.arccos(mu[::-1]))))
-pf = mi.load_dict(table.to_props())
+pf = mi.load_dict(phase.mie_props(table))
 mei = dr.zeros(mi.MediumInteraction3f)
 mei.wi = dr.normalize(mi.Vector3f(0.2, 0.3, 0.9)); mei.sh_frame = mi.Frame3f(mei.wi)
 mei.wavelengths = mi.UnpolarizedSpectrum(550.0)

@@ -30,7 +30,7 @@ from .._atomic import atomic_write, staging_dir
 from ..config import SpecError
 from . import metrics as M
 from .methods import Method, MethodSkipped, check_output
-from .truth import TRUTH_DIR, TruthMaps, read_truth, truth_from_sidecar, truth_path, write_truth
+from .truth import TRUTH_DIR, TruthMaps, read_truth, truth_path
 
 MAT_DIR = "MuS-Polar3D_Mat"
 _NAME = re.compile(r"^(?P<object>[^_]+)_(?P<view>[^_]+)_(?P<k>\d+)$")
@@ -128,22 +128,6 @@ def load_sample(path: Path) -> Sample:
     return Sample(name=path.stem, object=m["object"], view=m["view"], dose_index=k, dose_ml=dose,
                   images=images, clean=clean, mask=mask, normal_u8=normal,
                   sidecar=sidecar, truth=truth, mat_path=path)
-
-
-def make_truth(dataset_dir: str | Path, paths: list[Path], log=print) -> list[Path]:
-    """Compute the missing truth files from the sidecars (three renders each: truth.compute_truth)."""
-    written = []
-    for p in paths:
-        tp = truth_path(dataset_dir, p.stem)
-        if tp.is_file():
-            continue
-        side = p.with_suffix(".json")
-        if not side.is_file():
-            log(f"{p.stem}: no sidecar, cannot compute its truth")
-            continue
-        written.append(write_truth(dataset_dir, p.stem, truth_from_sidecar(json.loads(side.read_text()))))
-        log(f"wrote {written[-1]}")
-    return written
 
 
 @dataclass

@@ -24,12 +24,14 @@ from .emulsion import (
     MichelsFit,
     Stock,
     TableIndex,
+    check_volumes,
     load_stock,
     medium_optics,
     stock,
     stock_fraction,
     stock_optics,
 )
+from .phase_table import DEFAULT_MU_NODES, PhaseTable
 from .mie import LogNormal, Tabulated, phase_integral, polydisperse_mie, sphere_BohrenHuffman1983
 from .turbidity import (
     DEFAULT_RIG_CONCENTRATION_SCALE,
@@ -55,9 +57,9 @@ from .water import (
 
 __all__ = [
     "DEFAULT_ANGLE_DEG", "STOCK_NAMES", "CauchyIndex", "Component", "ConstantIndex", "MediumOptics",
-    "MichelsFit", "Stock", "TableIndex", "load_stock", "medium_optics", "stock", "stock_fraction",
+    "MichelsFit", "Stock", "TableIndex", "check_volumes", "load_stock", "medium_optics", "stock", "stock_fraction",
     "stock_optics", "LogNormal", "Tabulated", "phase_integral", "polydisperse_mie",
-    "sphere_BohrenHuffman1983", "DEFAULT_RIG_CONCENTRATION_SCALE", "DEFAULT_RIG_STOCK",
+    "sphere_BohrenHuffman1983", "DEFAULT_MU_NODES", "PhaseTable", "DEFAULT_RIG_CONCENTRATION_SCALE", "DEFAULT_RIG_STOCK",
     "DEFAULT_RIG_WATER_VOLUME_ML", "FORMAZIN_BETA90_PER_NTU", "NEPHELOMETER_WAVELENGTH_NM",
     "CalibrationResult", "TurbidityCurve", "beta90_per_m_sr", "calibrate", "default_turbidity_curve",
     "load_ntu_csv", "ntu", "WATER_DATA_RANGE_NM", "absorption_PopeFry1997_Segelstein1981",

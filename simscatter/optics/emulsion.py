@@ -66,6 +66,7 @@ __all__ = [
     "medium_optics",
     "stock_optics",
     "stock_fraction",
+    "check_volumes",
     "DEFAULT_ANGLE_DEG",
 ]
 
@@ -469,7 +470,7 @@ class MediumOptics:
             return np.full(wl.shape, arr[0])
         return np.interp(wl, self.wavelength_nm, arr)
 
-    def dop(self, angle_deg=90.0, wavelength_nm=None) -> np.ndarray:
+    def single_scatter_dolp(self, angle_deg=90.0, wavelength_nm=None) -> np.ndarray:
         """Single-scattering degree of linear polarization -s12/s11 of unpolarised light.
 
         Interpolated linearly in angle [deg]; shape (n_wavelength, n_angle) or, with
@@ -513,7 +514,8 @@ class MediumOptics:
         }
 
 
-def _check_volumes(dose_ml, water_volume_ml) -> tuple[float, float]:
+def check_volumes(dose_ml, water_volume_ml) -> tuple[float, float]:
+    """(dose, water) [ml] as floats; ValueError unless water > 0 and 0 <= dose <= water, both finite."""
     try:
         dose = float(dose_ml)
         water = float(water_volume_ml)
@@ -528,11 +530,12 @@ def _check_volumes(dose_ml, water_volume_ml) -> tuple[float, float]:
 
 def stock_fraction(dose_ml: float, water_volume_ml: float) -> float:
     """Volume fraction of stock in the mixture, dose / (dose + water) [-] (additive volumes)."""
-    dose, water = _check_volumes(dose_ml, water_volume_ml)
+    dose, water = check_volumes(dose_ml, water_volume_ml)
     return dose / (dose + water)
 
 
-def _check_scale(concentration_scale) -> float:
+def check_scale(concentration_scale) -> float:
+    """A stock concentration scale [-] in [0, 1e3] as a float, else ValueError."""
     return _finite("concentration_scale", concentration_scale, 0.0, 1e3)
 
 
@@ -547,7 +550,8 @@ def _check_angles(angle_deg) -> np.ndarray:
     return ang
 
 
-def _resolve(stk) -> Stock:
+def resolve_stock(stk) -> Stock:
+    """A Stock, or the built-in stock of that name; ValueError otherwise."""
     if isinstance(stk, str):
         return stock(stk)
     if not isinstance(stk, Stock):
@@ -626,9 +630,9 @@ def medium_optics(stock: Stock | str, dose_ml: float, water_volume_ml: float, wa
     :class:`MediumOptics` for units and normalisation. Raises ValueError for a negative dose, a
     dose above the water volume, NaN/inf, or wavelengths/angles outside their ranges.
     """
-    stock = _resolve(stock)
-    dose, water = _check_volumes(dose_ml, water_volume_ml)
-    scale = _check_scale(concentration_scale)
+    stock = resolve_stock(stock)
+    dose, water = check_volumes(dose_ml, water_volume_ml)
+    scale = check_scale(concentration_scale)
     wl = check_wavelength_nm(wavelength_nm)
     ang = _check_angles(angle_deg)
     f = dose / (dose + water)
@@ -644,7 +648,7 @@ def stock_optics(stock: Stock | str, wavelength_nm, angle_deg=None, *, route: st
     For checking a stock against its references (e.g. Michels et al. 2008 mu_s, Frisvad et al.
     2007); the host index is the stock's own (water + ``host_index_offset``).
     """
-    stock = _resolve(stock)
+    stock = resolve_stock(stock)
     wl = check_wavelength_nm(wavelength_nm)
     ang = _check_angles(angle_deg)
     res = _compute(stock, 1.0, wl, ang, 1.0, route, n_quad, water=False)

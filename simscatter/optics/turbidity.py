@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .emulsion import Stock, _check_scale, _check_volumes, _resolve, medium_optics
+from .emulsion import Stock, check_scale, check_volumes, medium_optics, resolve_stock
 
 __all__ = [
     "FORMAZIN_BETA90_PER_NTU",
@@ -201,7 +201,7 @@ def calibrate(stock: Stock | str, water_volume_ml: float, doses_ml, ntu_measured
     a non-positive fitted scale, or a fitted offset significantly below 0 (more than 2 standard
     errors; a negative offset within 2 s.e. is refitted with the offset held at 0).
     """
-    stk = _resolve(stock)
+    stk = resolve_stock(stock)
     water = float(water_volume_ml)
     d = np.atleast_1d(np.asarray(doses_ml, dtype=float))
     y = np.atleast_1d(np.asarray(ntu_measured, dtype=float))
@@ -216,7 +216,7 @@ def calibrate(stock: Stock | str, water_volume_ml: float, doses_ml, ntu_measured
         raise ValueError(f"{d.size} calibration point(s) but {n_par} parameter(s) to fit "
                          f"(concentration_scale{' and base_ntu' if fit_offset else ''}): need at least {n_par}")
     for v in d:
-        _check_volumes(v, water)
+        check_volumes(v, water)
     if fit_offset and np.ptp(d) == 0:
         raise ValueError(f"all doses equal ({d[0]:g} ml): scale and offset cannot be separated; "
                          f"add doses or use fit_offset=False")
@@ -237,7 +237,7 @@ def calibrate(stock: Stock | str, water_volume_ml: float, doses_ml, ntu_measured
     if not (coef[0] > 0):
         raise ValueError(f"fitted concentration_scale = {coef[0]:.4g} <= 0: not physical (turbidity must "
                          f"grow with dose); check the data")
-    _check_scale(coef[0])
+    check_scale(coef[0])
     fitted = coef[0] * u + coef[1]
     ss_res = float(resid @ resid)
     ss_tot = float(np.sum((y - y.mean()) ** 2))
@@ -349,7 +349,7 @@ def default_turbidity_curve(water_volume_ml: float = DEFAULT_RIG_WATER_VOLUME_ML
     sigma_t(550 nm) = 0.06, 1.2, 2.4, 3.5, 4.7, 5.9, 7.0 1/m.
     Replace it with measurements via :func:`load_ntu_csv` + :func:`calibrate` when you have them.
     """
-    stk = _resolve(stock_name)
+    stk = resolve_stock(stock_name)
     water = float(water_volume_ml)
     doses = np.arange(0.0, 61.0, 10.0)
     vals = np.array([ntu(stk, d, water, concentration_scale, base_ntu) for d in doses])

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import AIR_IOR, GLASS_ID, OBJECT_ID, WATER_ID, CameraGeometry
+from ..geometry import AIR_IOR, CameraGeometry
+from .scene import GLASS_ID, OBJECT_ID, WATER_ID
 
 MAX_INTERFACES = 12
 

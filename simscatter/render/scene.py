@@ -9,75 +9,18 @@ lamp would be found by few paths and be noisy.
 """
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-
-
 import numpy as np
 import trimesh
 
 from ..config import SceneSpec
+from ..geometry import AIR_IOR, BACKDROP_IOR, CameraGeometry, backdrop_geometry, camera_geometry, place_object  # noqa: F401
 from ..materials import MaterialSpec, bsdf_dict, check_scene_dict
 from ..medium import MediumCoefficients
 from ..spectra import radiance_dict
-from . import sensor, tank
+from . import phase, sensor, tank
 from .stokes import LUMINANCE
 
-AIR_IOR = 1.000277
-BACKDROP_IOR = 1.5
 OBJECT_ID, WATER_ID, GLASS_ID, BACKDROP_ID = "object", "tank_water", "tank_glass", "backdrop"
-
-
-@dataclass(frozen=True)
-class CameraGeometry:
-    """Pinhole camera outside the front wall. Camera frame: x right, y up, z towards the camera."""
-    origin_m: tuple
-    right: tuple
-    up: tuple
-    forward: tuple
-    fov_x_deg: float
-    width_px: int
-    height_px: int
-    focal_length_px: float
-
-    def intrinsics(self) -> dict:
-        return {"fx_px": self.focal_length_px, "fy_px": self.focal_length_px,
-                "cx_px": self.width_px / 2.0, "cy_px": self.height_px / 2.0,
-                "width_px": self.width_px, "height_px": self.height_px, "fov_x_deg": self.fov_x_deg}
-
-    def world_to_camera(self) -> np.ndarray:
-        """4x4 matrix taking world points (m) to the camera frame (x right, y up, z to the camera)."""
-        rot = np.array([self.right, self.up, [-c for c in self.forward]])
-        m = np.eye(4)
-        m[:3, :3] = rot
-        m[:3, 3] = -rot @ np.asarray(self.origin_m)
-        return m
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["world_to_camera"] = self.world_to_camera().tolist()
-        d["intrinsics"] = self.intrinsics()
-        return d
-
-
-def camera_geometry(spec: SceneSpec) -> CameraGeometry:
-    cam, tank = spec.camera, spec.tank
-    z = 0.5 * tank.inner_depth_m + tank.wall_thickness_m + cam.standoff_m
-    pitch_mm = cam.sensor_width_mm / spec.width_px  # effective pitch of one output pixel
-    return CameraGeometry(origin_m=(0.0, 0.0, z), right=(1.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
-                          forward=(0.0, 0.0, -1.0), fov_x_deg=cam.fov_x_deg, width_px=spec.width_px,
-                          height_px=spec.height_px, focal_length_px=cam.focal_length_mm / pitch_mm)
-
-
-def place_object(mesh: trimesh.Trimesh, rotation: np.ndarray, offset_m) -> trimesh.Trimesh:
-    """Rotate a normalised mesh about the tank centre and move it by ``offset_m``."""
-    m = np.eye(4)
-    m[:3, :3] = rotation
-    m[:3, 3] = offset_m
-    out = mesh.copy()
-    out.vertex_normals = mesh.vertex_normals  # a copy drops stored normals (subdivided, scanned)
-    out.apply_transform(m)                    # ...which this then rotates with the mesh
-    return out
 
 
 def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None,
@@ -123,6 +66,15 @@ def _regular(wavelength_nm, values) -> dict:
             "values": ", ".join(repr(float(v)) for v in np.asarray(values, float))}
 
 
+def phase_dict(medium: MediumCoefficients) -> dict:
+    """The Mitsuba phase function of the medium: ``simscatter_mie`` with its Mie table, an isotropic
+    placeholder for clear water (nothing scatters), or Henyey-Greenstein (``medium.phase = "hg"``)."""
+    if medium.phase_model == "mie":
+        table = medium.phase_table
+        return phase.mie_props(table) if table is not None else {"type": "isotropic"}
+    return {"type": "hg", "g": medium.phase_g}
+
+
 def _integrator(spec: SceneSpec) -> dict:
     """The scene's integrator (``render.integrator``: simscatter_tank, or Mitsuba's volpath as the
     reference) inside the sensor's spectral response. The scalar variant would call Python
@@ -137,14 +89,6 @@ def _integrator(spec: SceneSpec) -> dict:
     if spec.camera.spectral_response == sensor.LUMINANCE_RESPONSE and scalar:
         return {"type": "stokes", "integrator": inner}
     return sensor.integrator_dict(inner, *sensor.scene_response(spec))
-
-
-def backdrop_geometry(spec: SceneSpec) -> tuple[float, float]:
-    """(z of the backdrop plane, half size of the square backdrop) [m]: ``gap_m`` behind the back
-    wall's outer face, large enough to fill every view through the tank."""
-    ho = 0.5 * np.array([spec.tank.inner_width_m, spec.tank.inner_height_m, spec.tank.inner_depth_m]) \
-        + spec.tank.wall_thickness_m
-    return -(float(ho[2]) + spec.backdrop.gap_m), 4.0 * float(ho.max()) + 2.0 * spec.backdrop.gap_m
 
 
 def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients, spp: int | None = None) -> dict:
@@ -173,7 +117,7 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
                    "interior": {"type": "homogeneous", "scale": 1.0,
                                 "sigma_t": _regular(medium.wavelength_nm, medium.sigma_t_per_m),
                                 "albedo": _regular(medium.wavelength_nm, medium.albedo),
-                                "phase": medium.phase_dict()}},
+                                "phase": phase_dict(medium)}},
         BACKDROP_ID: {"type": "rectangle",
                       "to_world": T().translate([0.0, 0.0, backdrop_z]).scale([backdrop_half, backdrop_half, 1.0]),
                       "bsdf": {"type": "pplastic", "diffuse_reflectance": _spectrum(spec.backdrop.reflectance),
@@ -202,8 +146,10 @@ def polarizer_sheet(z_m: float, theta_deg: float, half_size_m: float) -> dict:
 
 
 def register_plugins() -> None:
-    """Register simscatter's Mitsuba plugins (phase functions, integrators) with the active variant."""
-    from . import phase, single
+    """Set the variant up (idempotent) and register simscatter's Mitsuba plugins (phase functions,
+    integrators) with it."""
+    from . import single, variant
+    variant.setup()
     phase.register()
     sensor.register()
     tank.register()

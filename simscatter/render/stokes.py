@@ -25,3 +25,15 @@ def render_stokes(scene, seed: int, spp: int | None = None) -> np.ndarray:
     else:
         raise RuntimeError(f"unexpected film layout {img.shape}; expected RGB + S0..S3 (grayscale or RGB)")
     return np.nan_to_num(s, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def sample_count(scene) -> int:
+    """Samples per pixel of the scene's sampler (a stratified sampler rounds spp to a square)."""
+    return int(scene.sensors()[0].sampler().sample_count())
+
+
+def render_film(scene, seed: int) -> np.ndarray:
+    """The film as Mitsuba writes it, (H, W, channels) float64: for scenes whose integrator is not
+    a Stokes one (the naive benchmark's polarizer-sheet and AOV renders)."""
+    import mitsuba as mi
+    return np.array(mi.render(scene, seed=seed), dtype=np.float64)

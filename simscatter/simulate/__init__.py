@@ -1,0 +1,34 @@
+"""The simulation layer: one shot (spec, material, view, dose) and every scene rendered of it.
+
+:class:`Shot` provides the medium, the placed object and the camera geometry once, builds the
+scenes a capture, the oracle's truth (:mod:`.truth`), the separation, validation (:mod:`.rig`) and
+the benchmarks need, and renders and traces them through :mod:`simscatter.render`, the only
+package that imports Mitsuba and Dr.Jit.
+"""
+from .shot import (
+    UNIT_GLOW,
+    ObjectInTank,
+    Shot,
+    absorber,
+    develop,
+    object_in_tank,
+    rendered_spec,
+    sensor_noise,
+    to_output_size,
+)
+
+
+def backend():
+    """The Mitsuba variant in use (set up on first call): :class:`simscatter.render.variant.VariantInfo`."""
+    from ..render import variant
+    return variant.setup()
+
+
+def scene_response(spec):
+    """(wavelength_nm, response) of the scene camera's spectral response."""
+    from ..render.sensor import scene_response as _response
+    return _response(spec)
+
+
+__all__ = ["UNIT_GLOW", "ObjectInTank", "Shot", "absorber", "backend", "develop", "object_in_tank",
+           "rendered_spec", "scene_response", "sensor_noise", "to_output_size"]

@@ -1,0 +1,171 @@
+"""One shot: spec, material, view and dose, and everything rendered of it.
+
+A :class:`Shot` composes, once, what every render of that view sees: the medium at the dose and in
+clean water, the object placed in the tank (mesh, albedo, pose), the output images' camera and the
+spec Mitsuba renders at. It builds every scene a capture, the oracle's truth and the separation need
+(:meth:`Shot.scene`: turbid or clean water, the material, a perfect absorber, an emitting object,
+the lights on or off), renders Stokes on them and traces the ground truth. The Mitsuba side is
+:mod:`simscatter.render`; nothing above this layer builds a scene itself.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from .. import camera, texture
+from ..config import SceneSpec, SpecError
+from ..geometry import CameraGeometry, camera_geometry, place_object
+from ..materials import MaterialSpec
+from ..medium import MediumCoefficients, coefficients
+from ..render.stokes import LUMINANCE
+from ..shapes import VIEWS, normalise, object_rotation, resolve, vertex_albedo
+
+#: the object's light in the oracle's transmission renders: a uniform Lambertian emitter
+UNIT_GLOW = {"type": "area", "radiance": {"type": "spectrum", "value": 1.0}}
+
+
+@dataclass(frozen=True)
+class ObjectInTank:
+    label: str                   # from the mesh's file name or the built-in's name
+    mesh: trimesh.Trimesh        # normalised (and subdivided when textured), object frame [m]
+    vertex_rgb: np.ndarray | None  # (V, 3) linear albedo per vertex, or None: the material's
+    rotation: np.ndarray         # (3, 3) pose then view, about the tank centre
+    world: trimesh.Trimesh       # the mesh placed in the tank (world frame) [m]
+    albedo: str                  # where the albedo comes from (sidecar)
+
+
+def object_in_tank(spec: SceneSpec, material: MaterialSpec, view: str) -> ObjectInTank:
+    """The scene's object as every render of this view sees it: the mesh normalised to
+    ``object.size_m``, its albedo (mesh colours, plus the procedural texture: a subdivided mesh with
+    a grey albedo per vertex), turned by its pose and the view, moved by ``object.offset_m``."""
+    mesh, source_label = resolve(spec.object.shape, spec.source)
+    mesh_n = normalise(mesh, spec.object.size_m)
+    vertex_rgb = vertex_albedo(mesh_n) if spec.object.albedo == "mesh" else None
+    albedo = "mesh colours (luminance of linear sRGB)" if vertex_rgb is not None else "material"
+    if spec.object.texture != "none":  # base + procedural noise
+        albedo = f"{albedo} + procedural texture '{spec.object.texture}' (texture.py)"
+        base = vertex_rgb @ LUMINANCE if vertex_rgb is not None else material.diffuse_albedo
+        mesh_n, grey = texture.textured(mesh_n, base, spec.object.texture, spec.object.texture_seed)
+        vertex_rgb = np.repeat(grey[:, None], 3, axis=1)
+    rot = object_rotation(view, spec.object.yaw_deg, spec.object.tilt_deg)
+    return ObjectInTank(source_label, mesh_n, vertex_rgb, rot, place_object(mesh_n, rot, spec.object.offset_m), albedo)
+
+
+def rendered_spec(spec: SceneSpec) -> SceneSpec:
+    """The spec Mitsuba renders: at sensor resolution (one Stokes value per sensor pixel) when the
+    camera's mosaic is on, else the output images' size."""
+    if spec.camera.mosaic == "off":
+        return spec
+    return spec.with_overrides({"render.width_px": 2 * spec.width_px, "render.height_px": 2 * spec.height_px})
+
+
+def absorber(material: MaterialSpec) -> MaterialSpec:
+    """The material made a perfect absorber (reflects nothing, still polarization aware)."""
+    return dataclasses.replace(material, diffuse_albedo=0.0, specular_weight=0.0)
+
+
+def sensor_noise(spec: SceneSpec) -> camera.SensorNoise | None:
+    """The scene camera's sensor noise model, None when ``camera.noise = "off"``."""
+    c = spec.camera
+    if c.noise == "off":
+        return None
+    return camera.SensorNoise(full_well_e=c.full_well_e, read_noise_e=c.read_noise_e,
+                              dark_current_e_per_s=c.dark_current_e_per_s, exposure_s=c.exposure_s,
+                              bit_depth=c.bit_depth)
+
+
+def develop(spec: SceneSpec, stokes: np.ndarray, gain: float, noise_seed) -> tuple[np.ndarray, np.ndarray | None]:
+    """Stokes render -> (four images (H, W, 4) in [0, 1], raw mosaic (2H, 2W) or None): through the
+    scene's micro-polarizers (extinction ratio), mosaic and split when ``camera.mosaic`` is on (the
+    render is then at sensor resolution), sensor noise when ``camera.noise`` is on."""
+    c = spec.camera
+    noise = sensor_noise(spec)
+    if c.mosaic == "off":
+        vals = gain * camera.analyzer_images(stokes, c.extinction_ratio)
+        vals = noise.apply(vals, noise_seed) if noise else np.clip(vals, 0.0, 1.0)
+        return vals.astype(np.float32), None
+    raw = gain * camera.mosaic(stokes, c.extinction_ratio)
+    raw = noise.apply(raw, noise_seed) if noise else np.clip(raw, 0.0, 1.0)
+    return camera.split(raw).astype(np.float32), raw.astype(np.float32)
+
+
+def to_output_size(spec: SceneSpec, image: np.ndarray) -> np.ndarray:
+    """A render at :func:`rendered_spec`'s size back to the output images' size (the mean of each
+    2x2 block when the mosaic is on)."""
+    if spec.camera.mosaic == "off":
+        return image
+    return image.reshape(image.shape[0] // 2, 2, image.shape[1] // 2, 2, *image.shape[2:]).mean(axis=(1, 3))
+
+
+@dataclass(frozen=True, eq=False)
+class Shot:
+    """spec + material + view + dose: the one value every render of a sample is made from."""
+    spec: SceneSpec
+    material: MaterialSpec
+    view: str = "front"
+    dose_ml: float = 0.0
+
+    def __post_init__(self):
+        if self.view not in VIEWS:
+            raise SpecError(f"unknown view '{self.view}' (views: {', '.join(VIEWS)})")
+
+    @functools.cached_property
+    def medium(self) -> MediumCoefficients:
+        """The water at the shot's dose."""
+        return coefficients(self.spec, self.dose_ml)
+
+    @functools.cached_property
+    def clean_medium(self) -> MediumCoefficients:
+        """The same tank in clean water (0 ml)."""
+        return coefficients(self.spec, 0.0)
+
+    @functools.cached_property
+    def placed(self) -> ObjectInTank:
+        return object_in_tank(self.spec, self.material, self.view)
+
+    @functools.cached_property
+    def camera(self) -> CameraGeometry:
+        """The output images' camera (the ground truth's pixels)."""
+        return camera_geometry(self.spec)
+
+    @functools.cached_property
+    def render_spec(self) -> SceneSpec:
+        return rendered_spec(self.spec)
+
+    def scene(self, *, clean: bool = False, material: MaterialSpec | None = None, albedo: bool = True,
+              emitter: dict | None = None, lights: bool = True, spp: int | None = None, extra: dict | None = None):
+        """The loaded Mitsuba scene of this shot at :attr:`render_spec`'s size.
+
+        ``clean``: clear water instead of the dose; ``material``: instead of the shot's (e.g.
+        :func:`absorber`); ``albedo``: the object's per-vertex albedo (mesh colours, texture), else
+        the material's uniform one; ``emitter``: the object emits too (e.g. :data:`UNIT_GLOW`);
+        ``lights``: False turns the environment and the ceiling panel off; ``extra``: top-level
+        entries added or replaced (benchmarks)."""
+        from ..render.scene import load_scene
+        spec = self.render_spec
+        if not lights:
+            spec = spec.with_overrides({"lighting.radiance": 0.0, "lighting.ceiling_radiance": 0.0})
+        return load_scene(spec, material or self.material, self.clean_medium if clean else self.medium,
+                          self.placed.world, spp=spp, extra=extra,
+                          vertex_rgb=self.placed.vertex_rgb if albedo else None, object_emitter=emitter)
+
+    @staticmethod
+    def sample_count(scene) -> int:
+        """The samples per pixel the scene's sampler takes (stratified rounds to a square)."""
+        from ..render.stokes import sample_count
+        return sample_count(scene)
+
+    @staticmethod
+    def render(scene, seed: int, spp: int | None = None) -> np.ndarray:
+        """(h, w, 4) grayscale Stokes S0..S3 of ``scene`` (``spp``: the scene's sampler count)."""
+        from ..render.stokes import render_stokes
+        return render_stokes(scene, seed, spp)
+
+    def trace(self, scene):
+        """The ground truth of ``scene`` at the output images' size, through the tank walls."""
+        from ..render.groundtruth import trace
+        return trace(scene, self.camera, self.spec.tank.glass_ior, self.spec.tank.water_ior)

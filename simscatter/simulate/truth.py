@@ -1,0 +1,109 @@
+"""The oracle's truth of a sample, rendered: the true direct transmission t and backscatter B.
+
+Image model (Schechner & Karpel 2005): I_t = J_t t + B_t per polarizer angle t.
+
+- ``t`` (H, W): the sensor-response-weighted direct transmission along each pixel's water path,
+  t = sum_l R(l) exp(-sigma_t(l) L) / sum_l R(l), L = the ground truth's ``water_path_m`` (the
+  camera ray's length in water to the object). Exact for the direct light of a grey object under
+  spectrally flat light (the rig's lights are flat); for a coloured object it is an approximation
+  (the true weight would be R times the object's radiance spectrum). ``t_clean`` is the same for
+  clean water (its own absorption): CleanWater = J t_clean, so the oracle's target is
+  J t_clean = (I - B) t_clean / t.
+- ``B`` (H, W, 4): the four angle images of the same scene (same spec, seed, spp, medium, gain)
+  rendered with the object a perfect absorber (a ``pplastic`` with diffuse and specular reflectance
+  0: it reflects nothing), noise off. Every photon that reaches the camera then never touched the
+  object: on the mask exactly the veiling light in front of it; off the mask what the medium and
+  the backdrop give, which the sample's images also hold, less the object's light scattered in
+  the water (tests/test_descatter_truth.py measures how close). Clean water's own backscatter is
+  taken as 0 (pure water's scattering is ~1e-3 /m).
+- ``t_object`` (H, W): the transmission of the object's own light to the camera *with* what the
+  medium scatters forward into the same pixel, relative to clean water: E_turbid / E_clean, two
+  renders of the scene with the lights off and the object a uniform Lambertian emitter (black BSDF).
+  The emulsion scatters mostly forward (g ~ 0.7), so I - B is J t_object, well above J t (1.2x at
+  30 ml, 1.5x at 60 ml in the default rig): the oracle divides by t_object. What it cannot undo is
+  the dimmer light *reaching* the object through the emulsion.
+
+The maps, their file (``MuS-Polar3D_Truth/<name>.npz``) and the oracle itself are in
+:mod:`simscatter.descatter.truth`, which scores and renders nothing.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..descatter.truth import TruthMaps, truth_path, write_truth
+from ..spectra import relative_power
+from .shot import UNIT_GLOW, Shot, absorber, develop, to_output_size
+
+
+def response_weighted_transmission(wavelength_nm, sigma_t_per_m, path_m, response_wl_nm, response) -> np.ndarray:
+    """sum_l R(l) exp(-sigma_t(l) L) / sum_l R(l) on the medium's wavelength grid, per path length."""
+    wl = np.asarray(wavelength_nm, np.float64)
+    r = np.interp(wl, np.asarray(response_wl_nm, np.float64), np.asarray(response, np.float64), left=0.0, right=0.0)
+    if not r.sum() > 0:
+        raise ValueError("the spectral response is zero on the medium's wavelength grid")
+    w = r / r.sum()
+    L = np.asarray(path_m, np.float64)
+    return np.tensordot(np.exp(-np.multiply.outer(L, np.asarray(sigma_t_per_m, np.float64))), w, axes=([-1], [0]))
+
+
+def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: int, gain: float) -> TruthMaps:
+    """t and B of the sample ``capture(spec, material, view, dose_ml, seed=seed, spp=spp)`` whose
+    images used ``gain`` (the sidecar's ``sensor.gain_per_radiance``). Three renders: B, and the
+    emitting object in turbid and clean water for ``t_object``."""
+    from ..render.sensor import scene_response
+    shot = Shot(spec, material, view, dose_ml)
+    black = absorber(material)
+    scene = shot.scene(material=black, albedo=False, spp=spp)
+    stokes = shot.render(scene, seed, shot.sample_count(scene))
+    gt = shot.trace(scene)
+    del scene
+    b, _ = develop(spec.with_overrides({"camera.noise": "off"}), stokes, gain, None)
+    emitted = []
+    for clean in (False, True):
+        sc = shot.scene(clean=clean, material=black, albedo=False, emitter=UNIT_GLOW, lights=False, spp=spp)
+        s0 = shot.render(sc, seed, shot.sample_count(sc))[..., 0]
+        del sc
+        emitted.append(to_output_size(spec, s0))
+    e_turbid, e_clean = emitted
+    ok = gt.mask & (e_clean > 0)
+    t_object = np.where(ok, e_turbid / np.where(ok, e_clean, 1.0), 1.0)
+    rwl, r = scene_response(spec)
+    r = r * relative_power(spec.lighting.spectrum, rwl)  # light reflected by a grey object: response x illuminant
+    L = np.where(gt.mask, gt.water_path_m, 0.0)
+    turbid, clear = shot.medium, shot.clean_medium
+    t = response_weighted_transmission(turbid.wavelength_nm, turbid.sigma_t_per_m, L, rwl, r)
+    t0 = response_weighted_transmission(clear.wavelength_nm, clear.sigma_t_per_m, L, rwl, r)
+    return TruthMaps(t=t.astype(np.float32), t_clean=t0.astype(np.float32), B=b.astype(np.float32),
+                     mask=gt.mask.astype(bool), t_object=t_object.astype(np.float32))
+
+
+def truth_from_sidecar(sidecar: dict, scene_dir: str | Path | None = None) -> TruthMaps:
+    """Recompute a sample's truth from its JSON sidecar (scene spec, material, view, dose, seed, spp,
+    gain). ``scene_dir``: where relative paths in the spec (a spectral response CSV) resolve."""
+    from ..config import spec_from_dict
+    from ..materials import MaterialSpec
+    src = str(Path(scene_dir) / sidecar.get("scene_file", "scene.toml")) if scene_dir else ""
+    spec = spec_from_dict(sidecar["scene"], source=src)
+    return compute_truth(spec, MaterialSpec.from_dict(sidecar["material"]), sidecar["view"], float(sidecar["dose_ml"]),
+                         seed=int(sidecar["seed"]), spp=int(sidecar["spp"]),
+                         gain=float(sidecar["sensor"]["gain_per_radiance"]))
+
+
+def make_truth(dataset_dir: str | Path, paths: list[Path], log=print) -> list[Path]:
+    """Compute the missing truth files of the samples ``paths`` (their .mat) from the sidecars
+    (three renders each: :func:`compute_truth`)."""
+    written = []
+    for p in paths:
+        tp = truth_path(dataset_dir, p.stem)
+        if tp.is_file():
+            continue
+        side = p.with_suffix(".json")
+        if not side.is_file():
+            log(f"{p.stem}: no sidecar, cannot compute its truth")
+            continue
+        written.append(write_truth(dataset_dir, p.stem, truth_from_sidecar(json.loads(side.read_text()))))
+        log(f"wrote {written[-1]}")
+    return written

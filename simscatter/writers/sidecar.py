@@ -1,0 +1,100 @@
+"""The sample's JSON sidecar (``MuS-Polar3D_Mat/<name>.json``): its schema and the conventions text.
+
+Everything needed to reproduce the sample and to read its files: scene, material, medium, camera,
+sensor, pose, mesh, texture, seed, versions, and :data:`CONVENTIONS`, the definitions of the frames
+and encodings the files use. :func:`sample_sidecar` builds it from what the capture computed;
+:mod:`simscatter.writers.mus_polar3d` writes it.
+"""
+from __future__ import annotations
+
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..priors import CONVENTIONS as _PRIOR_CONVENTIONS
+from ..shapes import VIEWS
+
+CONVENTIONS = {
+    "stokes_frame": "x = image right, y = image up, as the camera looks at the scene (Mitsuba stokes.cpp)",
+    "polarizer_angles": "t in {0,45,90,135} deg counter-clockwise from image right; "
+                        "I_t = 0.5 (S0 + S1 cos 2t + S2 sin 2t); S0 = I0 + I90 = I45 + I135",
+    "normals": "unit normals in the camera frame: x right, y up, z towards the camera; "
+               "Normal_gt = round((n + 1) / 2 * 255), 0 off the mask",
+    "depth": "camera-frame z distance from the pinhole to the surface point [m], 0 off the mask",
+    "images": "linear, gain * I_t through the micro-polarizers (camera.extinction_ratio), clipped to [0, 1] "
+              "(1 = full well); with camera.noise, shot/read/dark noise and quantization; gain in sensor",
+    "raw": "MuS-Polar3D_Raw/<Object>_<view>/<name>.bmp (8-bit) or .png (12-bit values in 16-bit): the "
+           "2448x2048 mosaic, pixel (r, c) behind the polarizer mosaic_angles_deg[r % 2][c % 2]",
+    "grayscale": "S_k weighted by camera.spectral_response (simscatter_sensor): integral R S_k dl / integral R dl",
+    "medium_phase": "scene's medium.phase: 'mie' = full Mie scattering matrix of the emulsion (s11, s12, "
+                    "s33, s34 per wavelength, polarizing); 'hg' = Henyey-Greenstein with the Mie g at 550 nm "
+                    "(unpolarized control)",
+    "medium_spectra": "sigma_t and albedo on 360-830 nm in 10 nm steps; 360-370 nm reuse 380 nm",
+    "mat_keys": _PRIOR_CONVENTIONS,  # AoLP, DoLP and the polarization priors (simscatter/priors.py)
+}
+
+#: how ``sensor.noise_seed`` is derived (simscatter.capture's develop stage)
+NOISE_SEED = "[seed, k, 1] (numpy PCG64)"
+
+
+def versions(backend) -> dict:
+    """The software that made the sample; ``backend``: :func:`simscatter.render.variant.setup`'s info."""
+    import scipy
+    import trimesh
+    return {"simscatter": __version__, "mitsuba": backend.mitsuba_version, "drjit": backend.drjit_version,
+            "numpy": np.__version__, "scipy": scipy.__version__, "trimesh": trimesh.__version__,
+            "python": platform.python_version()}
+
+
+def sensor_entry(spec, gain: float, render_px, mosaic_angles_deg=None) -> dict:
+    """The sidecar's ``sensor``: exposure, the gain used, polarizers, mosaic, render size, noise."""
+    c = spec.camera
+    return {"exposure": c.exposure, "gain_per_radiance": gain,
+            "extinction_ratio": list(c.extinction_ratio), "mosaic": c.mosaic,
+            "mosaic_angles_deg": [list(r) for r in mosaic_angles_deg] if mosaic_angles_deg is not None else None,
+            "render_px": list(render_px), "noise": c.noise,
+            "noise_seed": NOISE_SEED if c.noise != "off" else None}
+
+
+def sample_sidecar(*, name: str, obj: str, shot, placed, kk: int, coeffs, seed: int, spp: int, variant: str,
+                   camera: dict, sensor: dict, mesh_sha256: str, texture: dict, mask_fraction: float,
+                   images: np.ndarray, lighting_spectrum: dict, versions: dict) -> dict:
+    """One sample's sidecar. ``shot``: the :class:`simscatter.simulate.Shot` (spec, material, view);
+    ``placed``: its object in the tank; ``coeffs``: the medium of this sample (turbid or clean)."""
+    spec = shot.spec
+    mesh = placed.mesh
+    return {
+        "name": name, "object": obj, "view": shot.view, "dose_index": kk, "dose_ml": coeffs.dose_ml,
+        "seed": seed, "spp": spp, "variant": variant,
+        "scene": spec.to_dict(), "scene_file": Path(spec.source).name if spec.source else "",
+        "material": shot.material.to_dict(),
+        "medium": coeffs.to_dict(),
+        "lighting_spectrum": lighting_spectrum,
+        "camera": camera,
+        "sensor": sensor,
+        "object_pose": {"rotation": placed.rotation.tolist(), "yaw_deg": spec.object.yaw_deg,
+                        "tilt_deg": spec.object.tilt_deg, "offset_m": list(spec.object.offset_m),
+                        "rotation_about": "tank centre", "view_axis_angle_deg": list(VIEWS[shot.view])},
+        "mesh": {"source": spec.object.shape, "vertices": int(len(mesh.vertices)),
+                 "faces": int(len(mesh.faces)), "normalised_sha256": mesh_sha256,
+                 "size_m": spec.object.size_m,
+                 "albedo": placed.albedo},
+        "texture": texture,
+        "mask_fraction": mask_fraction,
+        "saturated_fraction": float((images >= 1.0).any(axis=-1).mean()),
+        "clean_reference": f"{obj}_{shot.view}_0",
+        "conventions": CONVENTIONS,
+        "versions": versions,
+    }
+
+
+def texture_entry(spec, lbp: float | None) -> dict:
+    """The sidecar's ``texture``: the level asked for, its pattern's seed and the measured statistic."""
+    from .. import texture
+    level = spec.object.texture
+    return {"level": level, "seed": spec.object.texture_seed if level != "none" else None,
+            "amplitude": texture.AMPLITUDE.get(level, 0.0),
+            "lbp_var_8_1_dn2": lbp, "lbp_class": texture.level_of(lbp) if lbp is not None else None,
+            "lbp_measured_on": "imaged albedo at this frame's size, mask eroded by 1 px (texture.py)"}
