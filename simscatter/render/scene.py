@@ -169,3 +169,74 @@ def load_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     if extra:
         d.update(extra)
     return mi.load_dict(d)
+
+
+# ----------------------------------------------------------------------------------------------
+# The object-free tank and its parts (validation's scenes, composed in simscatter.simulate.rig)
+
+#: a tiny sphere far below the tank: ground truth traces need a shape called "object"; no effect
+DUMMY_OBJECT = {"type": "sphere", "radius": 1e-4, "center": [0.0, -10.0, 0.0]}
+
+
+def object_free_dict(spec: SceneSpec, medium: MediumCoefficients, spp: int | None = None,
+                     lights: bool = True) -> dict:
+    """The scene dict of the tank without its object (:data:`DUMMY_OBJECT` instead); ``lights``
+    False drops the environment and the ceiling panel."""
+    from ..materials import load_material
+    d = scene_dict(spec, load_material(spec.object.material), medium, spp=spp)
+    if not lights:
+        d.pop("environment", None)
+        d.pop("ceiling", None)
+    d[OBJECT_ID] = dict(DUMMY_OBJECT)
+    return d
+
+
+def absorbing_water(d: dict, wavelength_nm=None, sigma_t_per_m=None) -> None:
+    """Make the scene dict's water absorb only (albedo 0), optionally with its own spectral
+    ``sigma_t_per_m`` on ``wavelength_nm`` (all zero: clear)."""
+    interior = d[WATER_ID]["interior"]
+    if sigma_t_per_m is not None:
+        sig = np.asarray(sigma_t_per_m, float)
+        interior["sigma_t"] = _regular(wavelength_nm, sig) if np.any(sig > 0) else _spectrum(0.0)
+    interior["albedo"] = _spectrum(0.0)
+    interior["phase"] = {"type": "isotropic"}
+
+
+def point_light_dict(position_m, intensity_w_per_sr: float) -> dict:
+    """An isotropic point light, spectrally flat radiant intensity [W/sr]."""
+    return {"type": "point", "position": [float(v) for v in position_m],
+            "intensity": {"type": "spectrum", "value": float(intensity_w_per_sr)}}
+
+
+def emitting_rectangle(z_m: float, half_size_m, radiance: float) -> dict:
+    """A flat emitter facing +z (the camera) at height z, half sizes (x, y, 1) [m]."""
+    import mitsuba as mi
+    return {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0.0, 0.0, z_m]).scale(list(half_size_m)),
+            "emitter": {"type": "area", "radiance": {"type": "spectrum", "value": float(radiance)}}}
+
+
+def orthographic_sensor(z_m: float, half_m: float, n_px: int, spp: int) -> dict:
+    """An orthographic camera at height z looking along -z over a (2 half)^2 square, n_px^2 pixels."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    return {"type": "orthographic", "near_clip": 1e-4, "far_clip": 10.0,
+            "to_world": T().look_at(origin=[0.0, 0.0, z_m], target=[0.0, 0.0, -1.0],
+                                    up=[0.0, 1.0, 0.0]) @ T().scale([half_m, half_m, 1.0]),
+            "film": {"type": "hdrfilm", "width": int(n_px), "height": int(n_px), "rfilter": {"type": "box"},
+                     "pixel_format": "rgb"},
+            "sampler": {"type": "independent", "sample_count": int(spp)}}
+
+
+def single_scatter_integrator(spec: SceneSpec, mode: str, backdrop_radiance=None) -> dict:
+    """``simscatter_single`` (exactly one scattering event, :mod:`.single`) inside the sensor's
+    spectral response; ``mode`` "rig" (the rig's lights, the backdrop from its table) or "point"."""
+    from . import single
+    _, half = backdrop_geometry(spec)
+    return sensor.integrator_dict(single.integrator_dict(mode, backdrop_radiance, half), *sensor.scene_response(spec))
+
+
+def load(d: dict):
+    """Load a scene dict built here (plugins registered first)."""
+    import mitsuba as mi
+    register_plugins()
+    return mi.load_dict(d)
