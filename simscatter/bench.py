@@ -22,52 +22,38 @@ from .capture import capture
 from .config import load_scene
 from .materials import load_material
 from .medium import coefficients
-from .render import variant as _variant
-from .shapes import builtin, normalise, view_rotation
+from .simulate import Shot, backend
 
 
-def _front_mesh(spec):
-    """The scene's built-in object, normalised and placed in the front view."""
-    from .render.scene import place_object
-    return place_object(normalise(builtin(spec.object.shape), spec.object.size_m), view_rotation("front"),
-                        spec.object.offset_m)
+def _polarizer_extra(shot: Shot, theta_deg: float) -> dict:
+    """The naive capture's scene changes: plain volpath, a polarizer sheet just in front of the camera."""
+    from .render.scene import polarizer_sheet
+    return {"integrator": {"type": "volpath", "max_depth": shot.spec.render.max_depth},
+            "analyzer": polarizer_sheet(shot.camera.origin_m[2] - 0.01, theta_deg, 0.005)}
 
 
 def _naive(spec, material, dose_ml, spp, seed):
-    import mitsuba as mi
-    from .render.scene import camera_geometry, load_scene as build, polarizer_sheet
+    from .render.stokes import render_film
     t0 = time.perf_counter()
-    mesh = _front_mesh(spec)
-    coeffs = coefficients(spec, dose_ml)
-    zc = camera_geometry(spec).origin_m[2]
-    plain = {"type": "volpath", "max_depth": spec.render.max_depth}
+    shot = Shot(spec, material, "front", dose_ml)
     images = []
     for t in (0, 45, 90, 135):
-        scene = build(spec, material, coeffs, mesh, spp=spp,
-                      extra={"integrator": plain, "analyzer": polarizer_sheet(zc - 0.01, -t, 0.005)})
-        images.append(np.array(mi.render(scene, seed=seed)))
-    scene = build(spec, material, coeffs, mesh, spp=spp,
-                  extra={"integrator": {"type": "aov", "aovs": "nn:sh_normal,dd:depth"}})
-    images.append(np.array(mi.render(scene, seed=seed)))
+        images.append(render_film(shot.scene(albedo=False, spp=spp, extra=_polarizer_extra(shot, -t)), seed))
+    scene = shot.scene(albedo=False, spp=spp, extra={"integrator": {"type": "aov", "aovs": "nn:sh_normal,dd:depth"}})
+    images.append(render_film(scene, seed))
     return time.perf_counter() - t0
 
 
 def _efficiency(spec, material, dose_ml, spp):
     """Noise of I_0 at equal spp: from the Stokes render vs through a polarizer sheet (theta = 0).
     Returns (ours, naive) relative per-pixel noise over the whole frame."""
-    import mitsuba as mi
     from . import polar
-    from .render.scene import camera_geometry, load_scene as build, polarizer_sheet
-    from .render.stokes import LUMINANCE, render_stokes
-    mesh = _front_mesh(spec)
-    coeffs = coefficients(spec, dose_ml)
-    zc = camera_geometry(spec).origin_m[2]
-    ours = build(spec, material, coeffs, mesh, spp=spp)
-    a, b = (polar.four_angles(render_stokes(ours, s))[..., 0] for s in (21, 22))
-    naive = build(spec, material, coeffs, mesh, spp=spp, extra={
-        "integrator": {"type": "volpath", "max_depth": spec.render.max_depth},
-        "analyzer": polarizer_sheet(zc - 0.01, 0.0, 0.005)})
-    c, d = (np.array(mi.render(naive, seed=s), dtype=np.float64) @ LUMINANCE for s in (21, 22))
+    from .render.stokes import LUMINANCE, render_film
+    shot = Shot(spec, material, "front", dose_ml)
+    ours = shot.scene(albedo=False, spp=spp)
+    a, b = (polar.four_angles(shot.render(ours, s))[..., 0] for s in (21, 22))
+    naive = shot.scene(albedo=False, spp=spp, extra=_polarizer_extra(shot, 0.0))
+    c, d = (render_film(naive, s) @ LUMINANCE for s in (21, 22))
     rel = lambda x, y: float(np.std(x - y) / np.sqrt(2) / max(x.mean(), 1e-12))
     return rel(a, b), rel(c, d)
 
@@ -86,15 +72,11 @@ def _ours(spec, material, dose_ml, seed, out):
 def _noise(spec, material, dose_ml, sampler, spp):
     """Relative per-pixel noise: std of the difference of two seeds / sqrt 2 / mean, on the object
     and on the backdrop, for S0 at ``spp``."""
-    from .render.groundtruth import trace
-    from .render.scene import camera_geometry, load_scene as build
-    from .render.stokes import render_stokes
-    s = spec.with_overrides({"render.sampler": sampler})
-    mesh = _front_mesh(s)
-    scene = build(s, material, coefficients(s, dose_ml), mesh, spp=spp)
-    a = render_stokes(scene, 11)[..., 0]
-    b = render_stokes(scene, 12)[..., 0]
-    mask = trace(scene, camera_geometry(s), s.tank.glass_ior, s.tank.water_ior).mask
+    shot = Shot(spec.with_overrides({"render.sampler": sampler}), material, "front", dose_ml)
+    scene = shot.scene(albedo=False, spp=spp)
+    a = shot.render(scene, 11)[..., 0]
+    b = shot.render(scene, 12)[..., 0]
+    mask = shot.trace(scene).mask
     rel = lambda m: float(np.std((a - b)[m]) / np.sqrt(2) / max(a[m].mean(), 1e-12))
     return rel(mask), rel(~mask)
 
@@ -109,21 +91,15 @@ INTEGRATORS = (("volpath", "volpath", None),
 def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(11, 12)):
     """Two seeds of S0 after a warm-up render (kernel compiled): (seconds per render, relative
     noise on the object and on the backdrop, as :func:`_noise`, and the region means)."""
-    from .render import sensor, tank
-    from .render.groundtruth import trace
-    from .render.scene import camera_geometry, load_scene as build
-    from .render.stokes import render_stokes
-    s = spec.with_overrides({"render.integrator": integrator})
-    extra = None
-    if switches:
-        inner = dict(tank.integrator_dict(s), **switches)
-        extra = {"integrator": sensor.integrator_dict(inner, *sensor.scene_response(s))}
-    scene = build(s, material, coefficients(s, dose_ml), _front_mesh(s), spp=spp, extra=extra)
-    render_stokes(scene, 1, 1)
+    from .render.scene import tank_integrator
+    shot = Shot(spec.with_overrides({"render.integrator": integrator}), material, "front", dose_ml)
+    extra = {"integrator": tank_integrator(shot.spec, switches)} if switches else None
+    scene = shot.scene(albedo=False, spp=spp, extra=extra)
+    shot.render(scene, 1, 1)
     t0 = time.perf_counter()
-    a, b = (render_stokes(scene, seed, spp)[..., 0] for seed in seeds)
+    a, b = (shot.render(scene, seed, spp)[..., 0] for seed in seeds)
     dt = (time.perf_counter() - t0) / 2
-    mask = trace(scene, camera_geometry(s), s.tank.glass_ior, s.tank.water_ior).mask
+    mask = shot.trace(scene).mask
     rel = lambda m: float(np.std((a - b)[m]) / np.sqrt(2) / max(0.5 * (a[m] + b[m]).mean(), 1e-12))
     return {"s": dt, "object": rel(mask), "backdrop": rel(~mask),
             "mean_object": float(0.5 * (a + b)[mask].mean()), "mean_backdrop": float(0.5 * (a + b)[~mask].mean())}
@@ -133,7 +109,7 @@ def _integrator_bench(args) -> None:
     """simscatter_tank against volpath: time, noise and efficiency = 1 / (time x variance) per
     region (both estimators are unbiased, tests/test_tank.py, so the seed-to-seed variance is
     their MSE), and the share of each of its two techniques."""
-    info = _variant.setup()
+    info = backend()
     spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides({
         "render.width_px": args.width, "render.height_px": args.height, "camera.noise": "off"})
     material = load_material(spec.object.material)
@@ -182,12 +158,10 @@ def _phase_cost(args) -> dict:
 
 def _veiling_dop(spec, material, dose_ml, seed) -> float:
     """Degree of linear polarization of the mean Stokes vector over the object-free pixels."""
-    from .render.groundtruth import trace
-    from .render.scene import camera_geometry, load_scene as build
-    from .render.stokes import render_stokes
-    scene = build(spec, material, coefficients(spec, dose_ml), _front_mesh(spec))
-    mask = trace(scene, camera_geometry(spec), spec.tank.glass_ior, spec.tank.water_ior).mask
-    s = render_stokes(scene, seed, spec.render.spp)[~mask].mean(0)
+    shot = Shot(spec, material, "front", dose_ml)
+    scene = shot.scene(albedo=False)
+    mask = shot.trace(scene).mask
+    s = shot.render(scene, seed, spec.render.spp)[~mask].mean(0)
     return float(np.hypot(s[1], s[2]) / max(s[0], 1e-12)), float(0.5 * np.degrees(np.arctan2(s[2], s[1])))
 
 
@@ -221,7 +195,7 @@ def _sweep_bench(args) -> None:
     from the measured bench size by pixels x spp), the saving from reusing the clean capture and the
     ground truth across doses, 1 vs 2 workers, and the full twin's time on this machine."""
     from .sweep import executors
-    info = _variant.setup()
+    info = backend()
     scene = data_dir("scenes") / "mus_polar3d.toml"
     base = load_scene(scene)
     doses = list(base.medium.dose_levels_ml)
@@ -304,7 +278,7 @@ def main(argv=None) -> None:
     if args.integrator:
         _integrator_bench(args)
         return
-    info = _variant.setup()
+    info = backend()
     spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides(
         {"render.width_px": args.width, "render.height_px": args.height, "render.spp": args.spp})
     material = load_material(spec.object.material)

@@ -118,24 +118,22 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     from .capture import capture, dose_index
     from .config import load_scene
     from .materials import load_material
+    from .medium import check_dose
     from .shapes import VIEWS
     from .writers.mus_polar3d import write_sample
 
     spec = load_scene(scene_path)
-    for n, v in (("--spp", spp), ("--width", width), ("--height", height)):
-        _positive_int(n, v)
-    overrides = {"render.spp": spp, "render.width_px": width, "render.height_px": height, "render.seed": seed}
+    overrides = _base_overrides(spp, width, height, seed)
     if mesh:
         p = Path(mesh)
         overrides["object.shape"] = str(p.resolve()) if p.suffix else mesh
     if material:
         overrides["object.material"] = material
-    spec = spec.with_overrides({key: val for key, val in overrides.items() if val is not None})
+    spec = spec.with_overrides(overrides)  # --seed lives in the spec (render.seed) from here on
     mat = load_material(spec.object.material)
     if dose_ml is None:
         dose_ml = spec.medium.dose_levels_ml[-1]
-    if not (math.isfinite(dose_ml) and dose_ml >= 0):
-        raise SpecError(f"--dose-ml = {dose_ml} must be a finite number >= 0")
+    check_dose(spec, dose_ml)
     if view not in VIEWS:
         raise SpecError(f"--view = {view!r}; choose one of {', '.join(VIEWS)}")
     kk = dose_index(spec, dose_ml, k)
@@ -221,10 +219,10 @@ def medium(scene_path, stock, doses, csv_path, plot_path) -> None:
         c = med.coefficients(spec, d, stk, scale, base)
         rows.append(c)
         vals = [d, c.volume_fraction, c.ntu]
-        for q in ("sigma_s_per_m", "sigma_a_per_m", None, "g"):
+        for q in ("sigma_s_per_m", "sigma_a_per_m", "sigma_t_per_m", "g"):
             for w in (450.0, 550.0, 650.0):
-                vals.append(c.at("sigma_s_per_m", w) + c.at("sigma_a_per_m", w) if q is None else c.at(q, w))
-        c550 = c.at("sigma_s_per_m", 550.0) + c.at("sigma_a_per_m", 550.0)
+                vals.append(c.at(q, w))
+        c550 = c.at("sigma_t_per_m", 550.0)
         vals += [c550 * across_m, c550 * to_object_m]
         click.echo(" ".join(f"{v:>10.4g}" for v in vals))
     if plot_path:
@@ -341,6 +339,8 @@ def _executor(workers: int, scheduler: str | None, kind: str, threads: int | Non
 
 
 def _base_overrides(spp, width, height, seed) -> dict:
+    """The spec overrides of the common options (checked); ``--seed`` becomes ``render.seed``, the
+    one place every command reads the seed from."""
     for n, v in (("--spp", spp), ("--width", width), ("--height", height)):
         _positive_int(n, v)
     if seed is not None and not 0 <= seed < 2**31:
@@ -417,7 +417,7 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
     objects = parse_objects(objects_spec, spec.object.material)
     view_list = [v.strip() for v in views.split(",") if v.strip()]
     plan = plan_sweep(scene_path, objects, views=view_list, base_overrides=ovr,
-                      global_seed=seed if seed is not None else spec.render.seed, ratios=ratios,
+                      global_seed=spec.with_overrides(ovr).render.seed, ratios=ratios,
                       correlated=not independent_doses, truth=truth, exr=exr, separate=separate)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("sweep", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
@@ -456,7 +456,7 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
         if len(ntu_lohi) != 2:
             raise SpecError(f"--ntu-range = {ntu_range!r} must be lo,hi")
     plan = plan_pretrain(scene_path, parse_objects(objects_spec, spec.object.material), count=count,
-                         base_overrides=ovr, global_seed=seed if seed is not None else spec.render.seed,
+                         base_overrides=ovr, global_seed=spec.with_overrides(ovr).render.seed,
                          dose_range_ml=tuple(lohi), ratios=parse_ratios(split_text), truth=truth,
                          ntu_range=tuple(ntu_lohi) if ntu_lohi else None)
     executor = _executor(workers, scheduler, kind, threads)
@@ -503,12 +503,9 @@ def validate(scene_path, out_dir, quick, width, height, spp, n_seeds, seed, dose
         raise SpecError(f"--seed = {seed} must be in [0, 2^31 - 10000)")
     dose_list = None
     if doses is not None:
-        try:
-            dose_list = tuple(float(x) for x in doses.split(",") if x.strip())
-        except ValueError:
-            raise SpecError(f"--doses = {doses!r}: expected comma-separated numbers") from None
-        if not dose_list or not all(math.isfinite(d) and d > 0 for d in dose_list):
-            raise SpecError(f"--doses = {doses!r}: doses must be finite and > 0 ml")
+        dose_list = tuple(_parse_doses(doses))
+        if not all(d > 0 for d in dose_list):
+            raise SpecError(f"--doses = {doses!r}: validate needs doses > 0 ml (0 ml has nothing to scatter)")
     out = Path(out_dir)
     st = val.QUICK if quick else val.Settings()
     changes = {"width_px": width, "height_px": height, "spp_single": spp, "n_seeds": n_seeds, "seed": seed,

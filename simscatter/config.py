@@ -16,7 +16,9 @@ from typing import Any, get_type_hints
 
 
 #: lighting.spectrum choices (simscatter/spectra.py; kept here so that config needs no colour-science)
-_ILLUMINANTS = ("flat", "A", "D50", "D65", "FL2", "FL3", "FL4", "FL11", "LED-B1", "LED-B2", "LED-B3", "LED-B4",
+#: cos(theta) nodes of the emulsion's Mie table (``medium.phase_mu_nodes``; :mod:`simscatter.optics.phase_table`)
+DEFAULT_MU_NODES = 2049
+ILLUMINANTS = ("flat", "A", "D50", "D65", "FL2", "FL3", "FL4", "FL11", "LED-B1", "LED-B2", "LED-B3", "LED-B4",
                 "LED-B5", "LED-BH1", "LED-RGB1", "LED-V1", "LED-V2")
 
 
@@ -24,7 +26,7 @@ class SpecError(ValueError):
     """A scene or material file that cannot be used; the message names the key."""
 
 
-def _f(lo=None, hi=None, default=dataclasses.MISSING, choices=None, length=None, inf_ok=False):
+def spec_field(lo=None, hi=None, default=dataclasses.MISSING, choices=None, length=None, inf_ok=False):
     """Field with validation metadata: numeric range [lo, hi], allowed choices (strings and
     integers), list length, whether +inf is allowed."""
     meta = {"lo": lo, "hi": hi, "choices": choices, "length": length, "inf_ok": inf_ok}
@@ -36,39 +38,39 @@ def _f(lo=None, hi=None, default=dataclasses.MISSING, choices=None, length=None,
 @dataclass(frozen=True)
 class TankSpec:
     """Glass tank filled with water. The water fills the inner box (no free surface is modelled)."""
-    inner_width_m: float = _f(0.05, 5.0)
-    inner_height_m: float = _f(0.05, 5.0)
-    inner_depth_m: float = _f(0.05, 5.0)
-    wall_thickness_m: float = _f(0.0005, 0.1)
-    glass_ior: float = _f(1.0, 2.5)
-    water_ior: float = _f(1.0, 2.0)
+    inner_width_m: float = spec_field(0.05, 5.0)
+    inner_height_m: float = spec_field(0.05, 5.0)
+    inner_depth_m: float = spec_field(0.05, 5.0)
+    wall_thickness_m: float = spec_field(0.0005, 0.1)
+    glass_ior: float = spec_field(1.0, 2.5)
+    water_ior: float = spec_field(1.0, 2.0)
 
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    shape: str = _f()  # built-in shape name or path to a mesh file (relative paths: to the scene file)
-    material: str = _f()
-    size_m: float = _f(0.005, 2.0)  # largest bounding-box extent after normalisation
-    offset_m: list = _f(-2.0, 2.0, default=[0.0, 0.0, 0.0], length=3)  # from the tank centre
+    shape: str = spec_field()  # built-in shape name or path to a mesh file (relative paths: to the scene file)
+    material: str = spec_field()
+    size_m: float = spec_field(0.005, 2.0)  # largest bounding-box extent after normalisation
+    offset_m: list = spec_field(-2.0, 2.0, default=[0.0, 0.0, 0.0], length=3)  # from the tank centre
     # the object's pose on its stand before the view turns it: tilted about its x axis, then turned
     # about its vertical (y) axis (shapes.object_rotation)
-    yaw_deg: float = _f(-360.0, 360.0, default=0.0)
-    tilt_deg: float = _f(-90.0, 90.0, default=0.0)
+    yaw_deg: float = spec_field(-360.0, 360.0, default=0.0)
+    tilt_deg: float = spec_field(-90.0, 90.0, default=0.0)
     # "mesh": the mesh's vertex colours or texture are its diffuse albedo when it has them;
     # "material": always the material's uniform diffuse_albedo
-    albedo: str = _f(choices=("mesh", "material"), default="mesh")
+    albedo: str = spec_field(choices=("mesh", "material"), default="mesh")
     # procedural solid albedo texture added to that albedo, at one of the paper's three texture
     # richness levels (mean LBP; simscatter/texture.py), and the seed of its pattern (an object's
     # property: keep it across the views and doses of one object)
-    texture: str = _f(choices=("none", "dull", "balanced", "rich"), default="none")
-    texture_seed: int = _f(0, 2**31 - 1, default=0)
+    texture: str = spec_field(choices=("none", "dull", "balanced", "rich"), default="none")
+    texture_seed: int = spec_field(0, 2**31 - 1, default=0)
 
 
 @dataclass(frozen=True)
 class BackdropSpec:
-    gap_m: float = _f(0.0, 5.0)  # from the outer face of the back wall
-    reflectance: float = _f(0.0, 1.0)
-    roughness: float = _f(0.01, 1.0)  # GGX alpha of the backdrop's specular layer
+    gap_m: float = spec_field(0.0, 5.0)  # from the outer face of the back wall
+    reflectance: float = spec_field(0.0, 1.0)
+    roughness: float = spec_field(0.01, 1.0)  # GGX alpha of the backdrop's specular layer
 
 
 @dataclass(frozen=True)
@@ -77,40 +79,40 @@ class LightingSpec:
     plus, when ``ceiling_radiance`` > 0, a square diffuse ceiling panel facing down, centred above the
     tank. Directional light from above is what polarizes the veiling light (Schechner & Karpel 2005):
     under uniform light the single-scattering polarization of all directions nearly cancels."""
-    radiance: float = _f(0.0, 1e6)
-    ceiling_radiance: float = _f(0.0, 1e6, default=0.0)
-    ceiling_height_m: float = _f(0.0, 50.0, default=0.6)   # panel above the tank centre
-    ceiling_size_m: float = _f(0.01, 50.0, default=1.0)    # side of the square panel
+    radiance: float = spec_field(0.0, 1e6)
+    ceiling_radiance: float = spec_field(0.0, 1e6, default=0.0)
+    ceiling_height_m: float = spec_field(0.0, 50.0, default=0.6)   # panel above the tank centre
+    ceiling_size_m: float = spec_field(0.01, 50.0, default=1.0)    # side of the square panel
     # spectral power of both sources: "flat", or a CIE illuminant (colour-science), scaled to 1 at
     # 560 nm so that the radiances above are those at 560 nm (simscatter/spectra.py)
-    spectrum: str = _f(choices=_ILLUMINANTS, default="flat")
+    spectrum: str = spec_field(choices=ILLUMINANTS, default="flat")
 
 
 @dataclass(frozen=True)
 class CameraSpec:
-    sensor_width_px: int = _f(2, 20000)
-    sensor_height_px: int = _f(2, 20000)
-    pixel_pitch_um: float = _f(0.5, 50.0)
-    focal_length_mm: float = _f(1.0, 1000.0)
-    standoff_m: float = _f(0.0, 20.0)  # entrance pupil to the outer face of the front wall
-    exposure_gain: float = _f(0.0, 1e6)  # image value per unit Stokes S0 radiance (exposure = "fixed")
+    sensor_width_px: int = spec_field(2, 20000)
+    sensor_height_px: int = spec_field(2, 20000)
+    pixel_pitch_um: float = spec_field(0.5, 50.0)
+    focal_length_mm: float = spec_field(1.0, 1000.0)
+    standoff_m: float = spec_field(0.0, 20.0)  # entrance pupil to the outer face of the front wall
+    exposure_gain: float = spec_field(0.0, 1e6)  # image value per unit Stokes S0 radiance (exposure = "fixed")
     # "auto": the gain that puts the clean capture's 99.5th percentile at 0.8 (as an operator would)
-    exposure: str = _f(choices=("fixed", "auto"), default="fixed")
+    exposure: str = spec_field(choices=("fixed", "auto"), default="fixed")
     # micro-polarizer extinction ratios at 0/45/90/135 deg, >= 1; inf = ideal polarizers
-    extinction_ratio: list = _f(1.0, math.inf, default=[math.inf] * 4, length=4, inf_ok=True)
+    extinction_ratio: list = spec_field(1.0, math.inf, default=[math.inf] * 4, length=4, inf_ok=True)
     # "off": render the four images directly; "bmp8"/"png12": render at sensor resolution, sample
     # each pixel through its polarizer of the 2x2 pattern, write the raw mosaic, split it
-    mosaic: str = _f(choices=("off", "bmp8", "png12"), default="off")
-    noise: str = _f(choices=("off", "sensor"), default="off")  # shot, read, dark noise; full well; ADC
-    full_well_e: float = _f(1.0, 1e7, default=10500.0)
-    read_noise_e: float = _f(0.0, 1e4, default=3.0)
-    dark_current_e_per_s: float = _f(0.0, 1e6, default=2.0)
-    exposure_s: float = _f(1e-6, 1e3, default=0.02)
-    bit_depth: int = _f(choices=(8, 10, 12, 16), default=12)
+    mosaic: str = spec_field(choices=("off", "bmp8", "png12"), default="off")
+    noise: str = spec_field(choices=("off", "sensor"), default="off")  # shot, read, dark noise; full well; ADC
+    full_well_e: float = spec_field(1.0, 1e7, default=10500.0)
+    read_noise_e: float = spec_field(0.0, 1e4, default=3.0)
+    dark_current_e_per_s: float = spec_field(0.0, 1e6, default=2.0)
+    exposure_s: float = spec_field(1e-6, 1e3, default=0.02)
+    bit_depth: int = spec_field(choices=(8, 10, 12, 16), default=12)
     # the sensor's spectral response that weights the spectral Stokes render into grayscale: a
     # built-in name ("cie1931_y": CIE 1931 y-bar from colour-science; or simscatter/render/data/
     # response_<name>.csv) or a CSV file wavelength_nm,response
-    spectral_response: str = _f(default="cie1931_y")
+    spectral_response: str = spec_field(default="cie1931_y")
 
     @property
     def sensor_width_mm(self) -> float:
@@ -123,15 +125,15 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class RenderSpec:
-    spp: int = _f(1, 1 << 20)
-    seed: int = _f(0, 2**31 - 1)
-    max_depth: int = _f(-1, 100000)  # -1 = unlimited (Russian roulette ends paths)
-    sampler: str = _f(choices=("stratified", "independent", "ldsampler", "multijitter"))
+    spp: int = spec_field(1, 1 << 20)
+    seed: int = spec_field(0, 2**31 - 1)
+    max_depth: int = spec_field(-1, 100000)  # -1 = unlimited (Russian roulette ends paths)
+    sampler: str = spec_field(choices=("stratified", "independent", "ldsampler", "multijitter"))
     # "tank": simscatter_tank (render/tank.py: spectral MIS, next-event estimation through the
     # walls); "volpath": Mitsuba's volpath, the reference it is tested against
-    integrator: str = _f(choices=("tank", "volpath"), default="tank")
-    width_px: int = _f(0, 20000, default=0)  # 0 = sensor_width_px / 2 (one micro-polarizer channel)
-    height_px: int = _f(0, 20000, default=0)
+    integrator: str = spec_field(choices=("tank", "volpath"), default="tank")
+    width_px: int = spec_field(0, 20000, default=0)  # 0 = sensor_width_px / 2 (one micro-polarizer channel)
+    height_px: int = spec_field(0, 20000, default=0)
 
 
 @dataclass(frozen=True)
@@ -139,16 +141,16 @@ class MediumSpec:
     """Water plus an emulsion stock (optics in :mod:`simscatter.optics`). ``turbidity_curve`` is
     "model" (use ``concentration_scale``) or a CSV of measured ``dose_ml,ntu`` pairs (relative to the
     scene file) from which the stock's concentration scale is fitted by least squares."""
-    stock: str = _f()  # built-in stock name or a stock TOML file (relative to the scene file)
-    dose_levels_ml: list = _f(0.0, 1e5)
-    concentration_scale: float = _f(1e-6, 1e3)
-    turbidity_curve: str = _f(default="model")
-    water_volume_ml: float = _f(0.0, 1e9, default=0.0)  # 0 = the tank's inner volume
-    wavelength_step_nm: float = _f(1.0, 50.0, default=10.0)  # spectral grid of the medium, 360-830 nm
+    stock: str = spec_field()  # built-in stock name or a stock TOML file (relative to the scene file)
+    dose_levels_ml: list = spec_field(0.0, 1e5)
+    concentration_scale: float = spec_field(1e-6, 1e3)
+    turbidity_curve: str = spec_field(default="model")
+    water_volume_ml: float = spec_field(0.0, 1e9, default=0.0)  # 0 = the tank's inner volume
+    wavelength_step_nm: float = spec_field(1.0, 50.0, default=10.0)  # spectral grid of the medium, 360-830 nm
     # "mie": the emulsion's full Mie scattering matrix (polarizes); "hg": Henyey-Greenstein with the
     # Mie g at 550 nm, Mitsuba's built-in, which never polarizes (an explicitly unpolarized control)
-    phase: str = _f(choices=("mie", "hg"), default="mie")
-    phase_mu_nodes: int = _f(65, 65537, default=2049)  # regular cos(theta) grid of the Mie table
+    phase: str = spec_field(choices=("mie", "hg"), default="mie")
+    phase_mu_nodes: int = spec_field(65, 65537, default=DEFAULT_MU_NODES)  # regular cos(theta) grid of the Mie table
 
 
 @dataclass(frozen=True)

@@ -56,10 +56,6 @@ class PointLight:
     position_m: tuple
     intensity_w_per_sr: float = 1.0
 
-    def mitsuba_dict(self) -> dict:
-        return {"type": "point", "position": [float(v) for v in self.position_m],
-                "intensity": {"type": "spectrum", "value": float(self.intensity_w_per_sr)}}
-
 
 @dataclass(frozen=True)
 class LineOfSight:
@@ -167,12 +163,10 @@ def _cos_sin_2phi(d, x_from, x_to):
 
 
 def fresnel_t(cos_i, n_i, n_t):
-    """Power transmittances (T_s, T_p) and cos of the refracted angle at a smooth interface."""
-    sin_t2 = (n_i / n_t) ** 2 * np.maximum(0.0, 1.0 - cos_i ** 2)
-    cos_t = np.sqrt(np.maximum(0.0, 1.0 - sin_t2))
-    rs = (n_i * cos_i - n_t * cos_t) / (n_i * cos_i + n_t * cos_t)
-    rp = (n_t * cos_i - n_i * cos_t) / (n_t * cos_i + n_i * cos_t)
-    return 1.0 - rs * rs, 1.0 - rp * rp, cos_t
+    """Power transmittances (T_s, T_p) and cos of the refracted angle at a smooth interface, from the
+    amplitudes of :func:`fresnel_amplitudes` (T = 1 - |r|^2; 0 and cos 0 beyond the critical angle)."""
+    rs, rp, cos_t = fresnel_amplitudes(cos_i, n_i, n_t)
+    return 1.0 - np.abs(rs) ** 2, 1.0 - np.abs(rp) ** 2, np.real(cos_t)
 
 
 def wall_mueller(cos_water, water_ior, glass_ior, air_ior):
@@ -260,13 +254,6 @@ def evaluate_point(los: LineOfSight, light: PointLight, kernel: SpectralKernel, 
     return out.reshape(los.shape + (4,))
 
 
-def dop(stokes: np.ndarray) -> np.ndarray:
-    """Degree of linear polarization sqrt(S1^2 + S2^2) / S0 (0 where S0 <= 0)."""
-    s0 = stokes[..., 0]
-    lin = np.hypot(stokes[..., 1], stokes[..., 2])
-    return np.divide(lin, s0, out=np.zeros_like(s0), where=s0 > 0)
-
-
 # ----------------------------------------------------------------------------------------------
 # Eq. 1 for the rig's own lights: uniform environment, ceiling panel and backdrop outside the tank
 #
@@ -347,7 +334,7 @@ class RigLights:
         return L
 
 
-def _fresnel_amplitudes(cos_i, n_i, n_t):
+def fresnel_amplitudes(cos_i, n_i, n_t):
     """Complex Fresnel amplitudes (r_s, r_p) and cos of the refracted angle (complex beyond the critical
     angle), r_p with the sign that makes the Jones matrix diag(r_s, r_p) in the bases x = s,
     y = d x s on both sides (r_p = -r_s at normal incidence)."""
@@ -363,9 +350,9 @@ def slab_fresnel(cos_w, water_ior, glass_ior, air_ior):
     """The wall as seen from the water at cos(angle) ``cos_w``: power transmittances (T_s, T_p) into the
     air, the reflection's (R_s, R_p) and complex z = the U/V block's r_s r_p^* (incoherent sums over the
     slab's internal reflections), and a TIR mask. T = 0 and R = 1 under total internal reflection."""
-    r1s, r1p, cos_g = _fresnel_amplitudes(cos_w, water_ior, glass_ior)
+    r1s, r1p, cos_g = fresnel_amplitudes(cos_w, water_ior, glass_ior)
     cg = np.real(cos_g)
-    r2s, r2p, _ = _fresnel_amplitudes(cg, glass_ior, air_ior)
+    r2s, r2p, _ = fresnel_amplitudes(cg, glass_ior, air_ior)
     R1s, R1p = np.abs(r1s) ** 2, np.abs(r1p) ** 2
     R2s, R2p = np.abs(r2s) ** 2, np.abs(r2p) ** 2
     tir = (water_ior / air_ior) ** 2 * (1.0 - cos_w ** 2) >= 1.0

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ._paths import data_dir
-from .config import SpecError, _f, build_dataclass, read_toml
+from .config import SpecError, build_dataclass, read_toml, spec_field
 
 #: Mitsuba 3.9.1 BSDFs that fully depolarize in polarized variants (they call ``depolarizer``).
 DEPOLARIZING_BSDFS = frozenset({"diffuse", "plastic", "roughplastic", "principled", "principledthin",
@@ -26,12 +26,12 @@ MATERIAL_MODELS = ("pplastic",)
 class MaterialSpec:
     """A material class: its typical values, and in ``ranges`` the [lo, hi] of each value that a
     randomized dataset draws from (uniformly; see :meth:`sample`)."""
-    name: str = _f()
-    model: str = _f()
-    ior: float = _f(1.0, 3.0)
-    diffuse_albedo: float = _f(0.0, 1.0)
-    roughness: float = _f(0.001, 1.0)  # GGX alpha
-    specular_weight: float = _f(0.0, 1.0)
+    name: str = spec_field()
+    model: str = spec_field()
+    ior: float = spec_field(1.0, 3.0)
+    diffuse_albedo: float = spec_field(0.0, 1.0)
+    roughness: float = spec_field(0.001, 1.0)  # GGX alpha
+    specular_weight: float = spec_field(0.0, 1.0)
     ranges: dict = dataclasses.field(default_factory=dict, compare=False)
 
     def to_dict(self) -> dict:

@@ -21,7 +21,7 @@ import numpy as np
 
 FLAT = "flat"
 #: lighting.spectrum choices: flat, or a CIE illuminant in colour-science's SDS_ILLUMINANTS
-from .config import _ILLUMINANTS as ILLUMINANTS  # noqa: E402
+from .config import ILLUMINANTS  # noqa: E402
 NORMALISED_AT_NM = 560.0
 
 

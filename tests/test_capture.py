@@ -9,16 +9,13 @@ from PIL import Image
 
 from simscatter.cli import main
 from simscatter.materials import load_material
-from simscatter.medium import coefficients
-from simscatter.shapes import builtin, normalise, view_rotation
 
 from conftest import QUICK
 
 
 def _scene(spec, extra=None, spp=None, dose=20.0):
-    from simscatter.render.scene import load_scene, place_object
-    mesh = place_object(normalise(builtin("sphere"), spec.object.size_m), view_rotation("front"), [0, 0, 0])
-    return load_scene(spec, load_material("glazed_ceramic"), coefficients(spec, dose), mesh, spp=spp, extra=extra)
+    from simscatter.simulate import Shot
+    return Shot(spec, load_material("glazed_ceramic"), "front", dose).scene(albedo=False, spp=spp, extra=extra)
 
 
 def test_four_angles_match_polarizer_renders(variant, quick_spec):

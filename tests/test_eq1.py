@@ -146,8 +146,7 @@ def test_max_depth_4_is_the_first_single_scattering_level(variant, rig):
     from simscatter import validate as V
     from simscatter.medium import coefficients
     from simscatter.render.stokes import render_stokes
-    V._setup()
-    spec = V._sized(rig, 8, 7)
+    spec = V.sized(rig, 8, 7)
     light = V.default_light(spec)
     med = coefficients(spec, 60.0)
     out = {}
@@ -162,7 +161,6 @@ def test_max_depth_4_is_the_first_single_scattering_level(variant, rig):
 @pytest.mark.parametrize("dose", [10.0, 20.0, 30.0, 40.0, 50.0, 60.0])
 def test_single_scatter_render_matches_eq1(variant, rig, dose):
     from simscatter import validate as V
-    V._setup()
     st = V.Settings(width_px=12, height_px=10, spp_single=4096, spp_full=0, n_seeds=2, supersample=4)
     r = V.compare_dose(rig, dose, V.default_light(rig), st)
     assert r.signal_fraction > 0.8
@@ -179,7 +177,6 @@ def test_single_scatter_render_matches_eq1(variant, rig, dose):
 
 def test_multiple_scattering_excess_grows_with_dose(variant, rig):
     from simscatter import validate as V
-    V._setup()
     st = V.Settings(width_px=6, height_px=5, spp_single=256, spp_full=256, n_seeds=2, supersample=2)
     light = V.default_light(rig)
     ex = [V.compare_dose(rig, d, light, st).ms_excess for d in (10.0, 60.0)]
@@ -193,8 +190,7 @@ def test_eq1_is_fast_and_converged(variant, rig):
 
     from simscatter import validate as V
     from simscatter.medium import coefficients
-    V._setup()
-    spec = V._sized(rig, 306, 256)
+    spec = V.sized(rig, 306, 256)
     med = coefficients(spec, 60.0)
     light = V.default_light(spec)
     los = V.line_of_sight(spec, med, 1)
@@ -268,8 +264,7 @@ def test_rig_eq1_matches_the_single_scatter_render(variant):
     from simscatter.config import load_scene
     from simscatter.medium import coefficients
     from tests.conftest import DEFAULT
-    V._setup()
-    spec = V._sized(load_scene(DEFAULT), 10, 8)
+    spec = V.sized(load_scene(DEFAULT), 10, 8)
     med = coefficients(spec, 30.0)
     table = np.full((6, 6), 0.05)           # the same table for both sides: a stand-in for measure_backdrop
     lights = V.rig_lights(spec, table)
@@ -297,19 +292,13 @@ def test_single_scatter_integrator_point_mode_equals_volpath_depth_4(variant):
     from simscatter import validate as V
     from simscatter.config import load_scene
     from simscatter.medium import coefficients
-    from simscatter.render import sensor, single
     from tests.conftest import DEFAULT
-    import mitsuba as mi
-    V._setup()
-    single.register()
-    spec = V._sized(load_scene(DEFAULT), 10, 8)
+    spec = V.sized(load_scene(DEFAULT), 10, 8)
     med = coefficients(spec, 40.0)
     light = V.default_light(spec)
+    from simscatter.simulate import rig
     R, se = V.render_mean_se(V.point_scene(spec, med, light, 4, 512), [3, 1003], 512)
-    d = V._base_dict(spec, med, 512)
-    d["light"] = light.mitsuba_dict()
-    d["integrator"] = sensor.integrator_dict(single.integrator_dict("point"), *sensor.load_response(spec.camera.spectral_response))
-    S, se2 = V.render_mean_se(mi.load_dict(d), [5, 1005], 512)
+    S, se2 = V.render_mean_se(rig.point_light_scene(spec, med, light, 4, 512, integrator="single"), [5, 1005], 512)
     a, b = R[..., 0].sum(), S[..., 0].sum()
     sd = np.sqrt((se[..., 0] ** 2).sum() + (se2[..., 0] ** 2).sum())
     assert abs(a - b) < 3 * sd + 1e-3 * a, (a, b, sd)

@@ -3,8 +3,6 @@ import numpy as np
 import pytest
 
 from simscatter.materials import load_material
-from simscatter.medium import coefficients
-from simscatter.shapes import builtin, normalise, view_rotation
 
 
 def _refract(d, n, eta):
@@ -51,14 +49,11 @@ def analytic_sphere(spec, radius_m, water_segments=False):
 @pytest.fixture(scope="module")
 def traced(variant):
     from simscatter.config import load_scene
-    from simscatter.render.groundtruth import trace
-    from simscatter.render.scene import camera_geometry, load_scene as build, place_object
+    from simscatter.simulate import Shot
     from conftest import QUICK
     spec = load_scene(QUICK).with_overrides({"render.width_px": 240, "render.height_px": 200})
-    mesh = place_object(normalise(builtin("sphere"), spec.object.size_m), view_rotation("front"), [0, 0, 0])
-    scene = build(spec, load_material("resin"), coefficients(spec, 0.0), mesh, spp=1)
-    gt = trace(scene, camera_geometry(spec), spec.tank.glass_ior, spec.tank.water_ior)
-    return spec, gt
+    shot = Shot(spec, load_material("resin"), "front", 0.0)   # the quick scene's sphere at the tank centre
+    return spec, shot.trace(shot.scene(albedo=False, spp=1))
 
 
 def test_sphere_normals_match_analytic(traced):

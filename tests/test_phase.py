@@ -340,15 +340,10 @@ print(repr(float(-dr.dot(wo, mei.wi))), repr(float(pdf)), repr(float(p2)), repr(
 def _tank_backscatter(spec, dose_ml):
     """Mean Stokes vector of the object-free pixels of a tank render."""
     from simscatter.materials import load_material
-    from simscatter.medium import coefficients
-    from simscatter.render.groundtruth import trace
-    from simscatter.render.scene import camera_geometry, load_scene, place_object
-    from simscatter.render.stokes import render_stokes
-    from simscatter.shapes import builtin, normalise, view_rotation
-    mesh = place_object(normalise(builtin("sphere"), spec.object.size_m), view_rotation("front"), spec.object.offset_m)
-    scene = load_scene(spec, load_material("resin"), coefficients(spec, dose_ml), mesh)
-    gt = trace(scene, camera_geometry(spec), spec.tank.glass_ior, spec.tank.water_ior)
-    return render_stokes(scene, 1)[~gt.mask].mean(0)
+    from simscatter.simulate import Shot
+    shot = Shot(spec.with_overrides({"object.shape": "sphere"}), load_material("resin"), "front", dose_ml)
+    scene = shot.scene(albedo=False)
+    return shot.render(scene, 1)[~shot.trace(scene).mask].mean(0)
 
 
 def test_tank_veiling_light_is_polarized_by_mie_scattering(variant, quick_spec):

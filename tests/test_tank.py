@@ -101,18 +101,14 @@ def test_solver_converges_over_the_rig(mi_dr):
 
 @pytest.fixture(scope="module")
 def quick_tank(mi_dr):
-    from simscatter.capture import object_in_tank
     from simscatter.config import load_scene as load_spec
     from simscatter.materials import load_material
-    from simscatter.medium import coefficients
     from simscatter.render import tank
-    from simscatter.render.scene import load_scene
+    from simscatter.simulate import Shot
     from simscatter._paths import data_dir
     mi, dr = mi_dr
     spec = load_spec(data_dir("scenes") / "quick.toml")
-    mat = load_material(spec.object.material)
-    placed = object_in_tank(spec, mat, "front")
-    scene = load_scene(spec, mat, coefficients(spec, 0.0), placed.world, spp=4)
+    scene = Shot(spec, load_material(spec.object.material), "front", 0.0).scene(albedo=False, spp=4)
     integ = mi.load_dict(tank.integrator_dict(spec))
     return scene, integ, integ._tank(scene), spec
 
@@ -186,16 +182,12 @@ def test_white_furnace(mi_dr):
 
 
 def _render(spec, integrator, dose, seeds, spp):
-    from simscatter.capture import object_in_tank
     from simscatter.materials import load_material
-    from simscatter.medium import coefficients
-    from simscatter.render.scene import load_scene
-    from simscatter.render.stokes import render_stokes
+    from simscatter.simulate import Shot
     spec = spec.with_overrides({"render.integrator": integrator})
-    mat = load_material(spec.object.material)
-    placed = object_in_tank(spec, mat, "front")
-    scene = load_scene(spec, mat, coefficients(spec, dose), placed.world, spp=spp, vertex_rgb=placed.vertex_rgb)
-    return np.stack([render_stokes(scene, seed, spp) for seed in seeds])
+    shot = Shot(spec, load_material(spec.object.material), "front", dose)
+    scene = shot.scene(spp=spp)
+    return np.stack([shot.render(scene, seed, spp) for seed in seeds])
 
 
 @pytest.mark.parametrize("dose_ml", [0.0, 10.0, 30.0, 60.0])
@@ -204,22 +196,17 @@ def test_unbiased_against_volpath(mi_dr, dose_ml):
     object, the backdrop and the frame within 3 standard errors of volpath's, and the per-pixel
     z-scores of S0 spread about 1 (the two estimators agree pixel by pixel, not only on average; the
     median of z is not tested: volpath's per-pixel means are right-skewed at these sample counts)."""
-    from simscatter.capture import object_in_tank
     from simscatter.config import load_scene as load_spec
     from simscatter.materials import load_material
-    from simscatter.render.groundtruth import trace
-    from simscatter.render.scene import camera_geometry, load_scene
-    from simscatter.medium import coefficients
+    from simscatter.simulate import Shot
     from simscatter._paths import data_dir
     spec = load_spec(data_dir("scenes") / "mus_polar3d.toml").with_overrides({
         "camera.noise": "off", "render.width_px": 32, "render.height_px": 27, "render.sampler": "independent"})
     k = 5
     a = _render(spec, "tank", dose_ml, range(10, 10 + k), 48)
     b = _render(spec, "volpath", dose_ml, range(100, 100 + k), 64)
-    mat = load_material(spec.object.material)
-    placed = object_in_tank(spec, mat, "front")
-    scene = load_scene(spec, mat, coefficients(spec, 0.0), placed.world, spp=1)
-    mask = trace(scene, camera_geometry(spec), spec.tank.glass_ior, spec.tank.water_ior).mask
+    shot = Shot(spec, load_material(spec.object.material), "front", 0.0)
+    mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
     assert 0.05 < mask.mean() < 0.5
     for region in (mask, ~mask, np.ones_like(mask)):
         for c in range(3):

@@ -6,7 +6,7 @@ import pytest
 
 from simscatter import texture as T
 from simscatter.config import SpecError, load_scene
-from simscatter.shapes import builtin, normalise, view_rotation
+from simscatter.shapes import builtin, normalise
 
 from conftest import DEFAULT, QUICK
 
@@ -63,20 +63,19 @@ def rig_traces(variant):
     sphere and the blob span the spread of the statistic among the built-in shapes (front view:
     no rotation, so the mesh's object frame is the world's)."""
     from simscatter.materials import load_material
-    from simscatter.medium import coefficients
-    from simscatter.render.groundtruth import trace
-    from simscatter.render.scene import camera_geometry, load_scene as build, place_object
+    from simscatter.simulate import Shot
     spec = load_scene(DEFAULT)
     mat = load_material("resin")
     out = []
     for shape in ("sphere", "blob"):
-        mesh = normalise(builtin(shape), spec.object.size_m)
         greys = {}
-        for level in T.LBP_RANGES:
-            fine, greys[level] = T.textured(mesh, mat.diffuse_albedo, level, 0)
-        world = place_object(fine, view_rotation("front"), [0, 0, 0])  # the subdivision is deterministic
-        scene = build(spec, mat, coefficients(spec, 0.0), world, spp=1)
-        out.append((world, greys, trace(scene, camera_geometry(spec), spec.tank.glass_ior, spec.tank.water_ior)))
+        for level in T.LBP_RANGES:  # the material's albedo plus the level's texture, pattern seed 0
+            shot = Shot(spec.with_overrides({"object.shape": shape, "object.albedo": "material", "object.texture": level,
+                                             "object.texture_seed": 0}), mat, "front", 0.0)
+            greys[level] = shot.placed.vertex_rgb[:, 0]
+        world = shot.placed.world  # the subdivision is deterministic: the same mesh at every level
+        scene = shot.scene(albedo=False, spp=1)
+        out.append((world, greys, shot.trace(scene)))
         del scene
     return mat, out
 

@@ -16,7 +16,6 @@ def test_beer_lambert_within_one_percent(variant, rig):
     """Unscattered light through 0.3 m of water at optical depths 0.1, 1 and 3 (flat c): within 1% of
     exp(-c d), and the Monte Carlo error small enough for that to mean something."""
     from simscatter import validate as V
-    V._setup()
     st = V.Settings(bl_width_px=8, bl_height_px=7, bl_spp=4096, bl_seeds=2)
     rows = V.beer_lambert(rig, st, taus=(0.1, 1.0, 3.0))
     for r in rows:
@@ -74,8 +73,8 @@ def test_validate_command_writes_the_report(variant, tmp_path):
 
 
 @pytest.mark.parametrize("args,msg", [
-    (["--doses", "0"], "doses must be finite and > 0"),
-    (["--doses", "ten"], "expected comma-separated numbers"),
+    (["--doses", "0"], "validate needs doses > 0 ml"),
+    (["--doses", "ten"], "must be comma-separated numbers"),
     (["--seeds", "1"], "--seeds = 1 must be >= 2"),
     (["--width", "0"], "--width = 0 must be >= 1"),
 ])

@@ -10,8 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: cos(theta) nodes of a Mie table (the scene's ``medium.phase_mu_nodes`` default)
-DEFAULT_MU_NODES = 2049
+from ..config import DEFAULT_MU_NODES  # the scene's default (medium.phase_mu_nodes)
 
 
 @dataclass(frozen=True, eq=False)

@@ -91,8 +91,14 @@ def _integrator(spec: SceneSpec) -> dict:
     return sensor.integrator_dict(inner, *sensor.scene_response(spec))
 
 
+def tank_integrator(spec: SceneSpec, switches: dict) -> dict:
+    """``simscatter_tank`` with some of its techniques switched (e.g. ``{"wall_nee": False}``: the
+    integrator benchmark), inside the sensor's spectral response."""
+    return sensor.integrator_dict(dict(tank.integrator_dict(spec), **switches), *sensor.scene_response(spec))
+
+
 def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients, spp: int | None = None) -> dict:
-    """The Mitsuba scene as plain data, without the object (added by :func:`load_scene`)."""
+    """The Mitsuba scene as plain data, without the object (added by :func:`build_scene`)."""
     import mitsuba as mi
     T = mi.ScalarTransform4f
     tank, cam = spec.tank, camera_geometry(spec)
@@ -156,7 +162,7 @@ def register_plugins() -> None:
     single.register()
 
 
-def load_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients,
+def build_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients,
                object_world: trimesh.Trimesh, spp: int | None = None, extra: dict | None = None,
                vertex_rgb: np.ndarray | None = None, object_emitter: dict | None = None):
     """Build the Mitsuba scene; ``extra`` adds or replaces top-level entries (benchmarks, tests);

@@ -74,3 +74,12 @@ def setup() -> VariantInfo:
                         libllvm_reason=llvm_reason, mitsuba_version=mi.__version__,
                         drjit_version=dr.__version__, threads=int(dr.thread_count()))
     return _INFO
+
+
+def set_threads(threads: int | None) -> None:
+    """Dr.Jit's thread pool size in this process (None: leave Dr.Jit's default, all cores)."""
+    if threads:
+        setup()
+        import drjit
+        if drjit.thread_count() != threads:
+            drjit.set_thread_count(int(threads))

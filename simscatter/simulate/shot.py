@@ -145,11 +145,11 @@ class Shot:
         the material's uniform one; ``emitter``: the object emits too (e.g. :data:`UNIT_GLOW`);
         ``lights``: False turns the environment and the ceiling panel off; ``extra``: top-level
         entries added or replaced (benchmarks)."""
-        from ..render.scene import load_scene
+        from ..render.scene import build_scene
         spec = self.render_spec
         if not lights:
             spec = spec.with_overrides({"lighting.radiance": 0.0, "lighting.ceiling_radiance": 0.0})
-        return load_scene(spec, material or self.material, self.clean_medium if clean else self.medium,
+        return build_scene(spec, material or self.material, self.clean_medium if clean else self.medium,
                           self.placed.world, spp=spp, extra=extra,
                           vertex_rgb=self.placed.vertex_rgb if albedo else None, object_emitter=emitter)
 

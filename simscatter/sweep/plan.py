@@ -181,7 +181,7 @@ def plan_inputs(scene_path: str, spec: SceneSpec, objects: list["ObjectEntry"]) 
     (built-in shapes, stocks and presets are code)."""
     from ..medium import curve_path
     from ..render.sensor import DATA as RESPONSE_DATA, response_names
-    from .worker import file_sha256
+    from .state import file_sha256
     files = []
     read_scene_dict(scene_path, files=files)
     for o in objects:

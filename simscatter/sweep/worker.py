@@ -3,21 +3,14 @@ then every dose, each sample written atomically (``write_sample``) before its re
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import time
 from pathlib import Path
 
+from ..render import variant
 from .plan import Job
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+from .state import file_sha256
 
 
 def digest_files(out: Path, paths) -> dict:
@@ -27,16 +20,6 @@ def digest_files(out: Path, paths) -> dict:
         p = Path(p)
         files += sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
     return {q.relative_to(out).as_posix(): file_sha256(q) for q in sorted(files)}
-
-
-def set_threads(threads: int | None) -> None:
-    """Dr.Jit's thread pool size in this process (None: leave Dr.Jit's default, all cores)."""
-    if threads:
-        from ..render import variant
-        variant.setup()
-        import drjit
-        if drjit.thread_count() != threads:
-            drjit.set_thread_count(int(threads))
 
 
 def _record(s, status: str, seconds: float, files=None, error: str = "") -> dict:
@@ -82,7 +65,7 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
         return records
     t0 = time.perf_counter()
     try:
-        set_threads(threads)
+        variant.set_threads(threads)
         spec = job.spec()
         mat = load_material(job.material)
         if job.material_params:
