@@ -162,11 +162,23 @@ def _cos_sin_2phi(d, x_from, x_to):
     return (c * c - s * s) / n2, 2.0 * c * s / n2
 
 
+def fresnel_r(cos_i, cos_t, n_i, n_t):
+    """Fresnel amplitude reflection coefficients (r_s, r_p) for the cosines of the incident and
+    refracted angles (real, or complex beyond the critical angle); r_p with the sign that makes the
+    Jones matrix diag(r_s, r_p) in the bases x = s, y = d x s on both sides (r_p = -r_s at normal
+    incidence)."""
+    rs = (n_i * cos_i - n_t * cos_t) / (n_i * cos_i + n_t * cos_t)
+    rp = (n_t * cos_i - n_i * cos_t) / (n_t * cos_i + n_i * cos_t)
+    return rs, rp
+
+
 def fresnel_t(cos_i, n_i, n_t):
-    """Power transmittances (T_s, T_p) and cos of the refracted angle at a smooth interface, from the
-    amplitudes of :func:`fresnel_amplitudes` (T = 1 - |r|^2; 0 and cos 0 beyond the critical angle)."""
-    rs, rp, cos_t = fresnel_amplitudes(cos_i, n_i, n_t)
-    return 1.0 - np.abs(rs) ** 2, 1.0 - np.abs(rp) ** 2, np.real(cos_t)
+    """Power transmittances (T_s, T_p) = 1 - r^2 and cos of the refracted angle at a smooth interface
+    (real arithmetic; cos_t = 0 and T = 0 beyond the critical angle)."""
+    sin_t2 = (n_i / n_t) ** 2 * np.maximum(0.0, 1.0 - cos_i ** 2)
+    cos_t = np.sqrt(np.maximum(0.0, 1.0 - sin_t2))
+    rs, rp = fresnel_r(cos_i, cos_t, n_i, n_t)
+    return 1.0 - rs * rs, 1.0 - rp * rp, cos_t
 
 
 def wall_mueller(cos_water, water_ior, glass_ior, air_ior):
@@ -335,14 +347,12 @@ class RigLights:
 
 
 def fresnel_amplitudes(cos_i, n_i, n_t):
-    """Complex Fresnel amplitudes (r_s, r_p) and cos of the refracted angle (complex beyond the critical
-    angle), r_p with the sign that makes the Jones matrix diag(r_s, r_p) in the bases x = s,
-    y = d x s on both sides (r_p = -r_s at normal incidence)."""
+    """Complex Fresnel amplitudes (r_s, r_p) (:func:`fresnel_r`) and cos of the refracted angle,
+    complex beyond the critical angle."""
     sin_t2 = (n_i / n_t) ** 2 * (1.0 - cos_i ** 2)
     cos_t = np.sqrt((1.0 - sin_t2).astype(complex))
     cos_t = np.where(cos_t.imag < 0, -cos_t, cos_t)
-    rs = (n_i * cos_i - n_t * cos_t) / (n_i * cos_i + n_t * cos_t)
-    rp = (n_t * cos_i - n_i * cos_t) / (n_t * cos_i + n_i * cos_t)
+    rs, rp = fresnel_r(cos_i, cos_t, n_i, n_t)
     return rs, rp, cos_t
 
 
