@@ -74,7 +74,7 @@ def split(raw: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class SensorNoise:
     """Sensor noise in electrons [e-]; ``exposure_s`` only scales the dark current. Built from the
-    scene's camera by :func:`from_spec`."""
+    scene's camera by :func:`simscatter.simulate.sensor_noise`."""
     full_well_e: float             # the values and their sources: the scene's [camera] section
     read_noise_e: float            # (simscatter/config.py CameraSpec; scenes/mus_polar3d.toml)
     dark_current_e_per_s: float

@@ -1,7 +1,7 @@
 """Material presets (``materials/*.toml``) and their polarization-aware Mitsuba BSDFs.
 
-A depolarizing BSDF in a polarized render would silently lose every polarization cue (the facts file
-lists them), so such a plugin is an error here, never a fallback.
+A depolarizing BSDF in a polarized render would silently lose every polarization cue (the plugins
+that do are listed in this module), so such a plugin is an error here, never a fallback.
 """
 from __future__ import annotations
 

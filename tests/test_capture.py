@@ -103,7 +103,7 @@ def _run(args):
 @pytest.mark.parametrize("extra,needle", [
     (["--mesh", "/nonexistent/x.obj"], "mesh file not found"),
     (["--material", "marble"], "unknown material"),
-    (["--dose-ml", "-5"], "must be a finite number >= 0"),
+    (["--dose-ml", "-5"], "dose_ml = -5.0 outside the allowed range"),
     (["--width", "0"], "--width = 0 must be >= 1"),
     (["--view", "under"], "--view"),
     (["--mesh", "JUNK"], "cannot read mesh|no triangles"),

@@ -149,7 +149,7 @@ def test_load_method_kinds_and_bad_names():
 
 
 def test_rho_d_matches_atkinson_hancock_and_inverts():
-    # n = 1.5 in air at zenith 30/60/70/80 deg (optics-reference.md)
+    # n = 1.5 in air at zenith 30/60/70/80 deg: Atkinson & Hancock 2006, Eq. 3 evaluated by hand
     got = sfp.rho_diffuse(np.radians([30, 60, 70, 80]), 1.5)
     np.testing.assert_allclose(got, [0.017, 0.096, 0.155, 0.25], atol=0.004)
     th = np.radians(np.linspace(1, 89, 89))

@@ -2,7 +2,7 @@
 mask is darker, t is the closed-form response-weighted Beer-Lambert transmission."""
 import numpy as np
 
-from simscatter.descatter.truth import compute_truth, response_weighted_transmission
+from simscatter.simulate.truth import compute_truth, response_weighted_transmission
 
 
 def test_response_weighted_transmission_closed_form():

@@ -49,7 +49,8 @@ def test_scene_uses_the_spectral_medium(variant, quick_spec):
     assert hg["tank_water"]["interior"]["phase"] == {"type": "hg", "g": pytest.approx(c.at("g", 550.0), abs=1e-6)}
 
 
-@pytest.mark.parametrize("dose,msg", [(-1.0, ">= 0"), (float("nan"), "finite"), (1e6, "dose")])
+@pytest.mark.parametrize("dose,msg", [(-1.0, r"dose_ml = -1.0 outside the allowed range \[0, "), (float("nan"), "dose_ml = nan outside"),
+                                      (1e6, "dose")])
 def test_bad_doses(quick_spec, dose, msg):
     with pytest.raises(SpecError, match=msg):
         coefficients(quick_spec, dose)

@@ -58,7 +58,7 @@ def test_intralipid10_mie_route_deviation_reported():
 @pytest.mark.parametrize("name,ref,g_ref", [("whole_milk", [75.0, 52.0, 38.0], 0.91),
                                             ("lowfat_milk", [33.0, 23.0, 16.0], 0.89)])
 def test_milk_against_frisvad_inputs(name, ref, g_ref):
-    # optics-reference.md [C]: Lorenz-Mie with Frisvad et al. 2007 inputs
+    # [C]: Lorenz-Mie with Frisvad et al. 2007 inputs
     so = optics.stock_optics(name, WL3, [0.0, 90.0, 180.0])
     assert so.route == "mie"
     np.testing.assert_allclose(so.sigma_s_per_m / 1e3, ref, rtol=0.10)
@@ -216,7 +216,7 @@ def test_bad_toml_raises(tmp_path, text, match):
 
 def test_stock_is_hashable_and_to_dict():
     s = optics.stock("intralipid20")
-    assert hash(s) == hash(emulsion._builtin()["intralipid20"])
+    assert hash(s) == hash(emulsion.builtin_stocks()["intralipid20"])
     d = optics.medium_optics(s, 20.0, V, WL3).to_dict()
     assert d["stock"] == "intralipid20" and len(d["sigma_s_per_m"]) == 3 and d["route"] == "fit"
 

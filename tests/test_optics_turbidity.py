@@ -34,7 +34,7 @@ def test_ntu_matches_beta90_definition():
     beta = mo.sigma_s_per_m[0] * mo.s11[0, 0]
     # 90 +- 2.5 deg average is within 0.5 % of beta(90)
     assert optics.ntu(s, 10.0, V) == pytest.approx(beta / optics.FORMAZIN_BETA90_PER_NTU, rel=5e-3)
-    # Intralipid: sigma_s(550) / beta(90, 860) ~ 94 sr (optics-reference.md [C])
+    # Intralipid: sigma_s(550) / beta(90, 860) ~ 94 sr [C] (Michels et al. 2008 mu_s with the Mie phase function)
     s550 = optics.medium_optics(s, 10.0, V, [550.0], [90.0]).sigma_s_per_m[0]
     assert 70 < s550 / beta < 120
 

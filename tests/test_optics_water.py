@@ -27,7 +27,7 @@ def test_table_covers_nephelometer_and_is_positive():
 
 def test_refractive_index_reference_values():
     n = water.refractive_index_DaimonMasumura2007([450.0, 550.0, 589.3, 650.0])
-    # optics-reference.md (refractiveindex.info): 1.3396 / 1.3347 / 1.3334 / 1.3317
+    # Daimon & Masumura 2007 as tabulated on refractiveindex.info: 1.3396 / 1.3347 / 1.3334 / 1.3317
     np.testing.assert_allclose(n, [1.3396, 1.3347, 1.3334, 1.3317], atol=5e-4)
 
 

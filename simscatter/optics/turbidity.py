@@ -13,6 +13,7 @@ where <s11> is the solid-angle average of the normalised phase function over the
 (single scattering; valid for the dilute samples of a nephelometer cell).
 
 The formazin reference constant (:data:`FORMAZIN_BETA90_PER_NTU` = 4.2e-3 1/(m sr) per NTU) [Est]
+(source tags: README.md, "Source tags")
 is built from two cited numbers, because NTU are instrument-defined and no absolute beta(90) of
 formazin is published in the sources available here:
 
@@ -28,7 +29,7 @@ So 1 NTU ~ beta(90) = 1 m^-1 x 4.19e-3 sr^-1. Its uncertainty is at least a fact
 NTU-to-b ratio of natural waters scatters that much); a calibrated ``concentration_scale`` is tied
 to this constant, so keep it when comparing runs. Because NTU sees beta(90) only, the ratio of
 sigma_s in the visible to NTU depends on the particles: for Intralipid 20% sigma_s(550) / beta(90, 860)
-~ 94 sr, for milk ~ 600 sr (optics-reference.md).
+~ 94 sr, for milk ~ 600 sr (both from this module's model: tests/test_optics_turbidity.py).
 
 References
 ----------

@@ -3,9 +3,10 @@
 World frame = tank frame: origin at the tank centre, +y up, +z towards the camera, metres.
 The tank is two nested smooth dielectric boxes: air|glass (outer faces) and glass|water (inner
 faces, whose interior is the homogeneous medium). Light comes from a constant environment outside
-the tank and, optionally, a ceiling panel above it; it reaches the water only by path sampling,
-because smooth glass blocks next-event estimation (facts file), so both are large: a small bright
-lamp would be found by few paths and be noisy.
+the tank and, optionally, a ceiling panel above it. Smooth glass is a delta BSDF, so Mitsuba's own
+next-event estimation cannot pass it: volpath finds both only by path sampling; ``simscatter_tank``
+(:mod:`.tank`) connects the panel through the walls. Both are large: a small bright lamp would be
+found by few paths and be noisy. The scenes are composed in :mod:`simscatter.simulate`.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """A camera's spectral response with Stokes output: ``simscatter_sensor``, an integrator wrapping volpath.
 
-Mitsuba's ``specfilm`` cannot be combined with ``stokes`` (facts file), and ``stokes`` writes each
+Mitsuba's ``specfilm`` cannot be combined with ``stokes`` (Mitsuba 3.9), and ``stokes`` writes each
 S_k as linear sRGB. This integrator does what ``stokes`` does (rotate the Stokes vector from the
 ray's implicit frame into the sensor's: x = image right, y = image up) and then weights the path's
 four wavelengths by the response R instead of by the CIE colour-matching functions:

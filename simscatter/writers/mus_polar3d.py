@@ -1,4 +1,4 @@
-"""The real MuS-Polar3D layout (shared/docs/mus-polar3d-layout.md), written atomically.
+"""The real MuS-Polar3D layout (as the authors' code in WangPuyun/MuS-Polar3D reads it), written atomically.
 
 For a sample ``<Object>_<view>_<k>``::
 
