@@ -1,7 +1,9 @@
 """`make bench` keeps working (a tiny run; the real figures live in BENCHMARKS.md)."""
+import pytest
 import re
 
 
+@pytest.mark.slow
 def test_bench_runs_and_reports_the_split(capsys, variant):
     from simscatter.bench import main
     main(["--width", "16", "--height", "14", "--spp", "4"])
@@ -12,6 +14,7 @@ def test_bench_runs_and_reports_the_split(capsys, variant):
     assert float(re.search(r"speed-up: \*\*([0-9.]+)x", out).group(1)) > 0
 
 
+@pytest.mark.slow
 def test_integrator_bench_reports_every_integrator(capsys, variant):
     from simscatter.bench import INTEGRATORS, main
     main(["--integrator", "--width", "12", "--height", "10", "--spp", "4", "--doses", "30"])

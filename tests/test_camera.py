@@ -108,6 +108,7 @@ def test_infinite_extinction_is_accepted_and_recorded(tmp_path):
     assert spec.camera.extinction_ratio == [math.inf] * 4
 
 
+@pytest.mark.slow
 def test_mosaic_noise_and_auto_exposure_end_to_end(tmp_path, variant):
     scene = tmp_path / "s.toml"
     scene.write_text(f'base = "{QUICK}"\nname = "mosaic"\n[camera]\nmosaic = "png12"\nnoise = "sensor"\n'

@@ -18,6 +18,7 @@ def _scene(spec, extra=None, spp=None, dose=20.0):
     return Shot(spec, load_material("glazed_ceramic"), "front", dose).scene(albedo=False, spp=spp, extra=extra)
 
 
+@pytest.mark.slow
 def test_four_angles_match_polarizer_renders(variant, quick_spec):
     """I_t from the one Stokes render equals a render through a real `polarizer` (theta = -t)."""
     from simscatter import polar
@@ -55,6 +56,7 @@ def _files(d):
     return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_layout_and_keys(rendered):
     a = rendered / "a"
     for name in ("Sphere_front_3", "Sphere_front_0"):
@@ -80,6 +82,7 @@ def test_layout_and_keys(rendered):
     assert np.array_equal(turbid["enhanced_images"], turbid["images"])  # never the clean ground truth
 
 
+@pytest.mark.slow
 def test_stokes_identities(rendered):
     m = scipy.io.loadmat(rendered / "a" / "MuS-Polar3D_Mat" / "Sphere_front_3.mat")
     i = m["images"].astype(np.float64)
@@ -89,6 +92,7 @@ def test_stokes_identities(rendered):
     assert np.allclose(m["P"][..., 0], i.mean(-1), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_other_seed_differs(rendered):
     a, b, c = (_files(rendered / x) for x in "abc")
     assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)

@@ -230,6 +230,7 @@ def _rows(csv_path):
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path):
     ds = _write_dataset(tmp_path / "ds")
     ok_cmd = f'{sys.executable} -c "import numpy, sys; numpy.save(sys.argv[2], numpy.load(sys.argv[1]))" {{input}} {{output}}'
@@ -269,6 +270,7 @@ def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path):
                 assert np.isfinite(float(row[key]))
 
 
+@pytest.mark.slow
 def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path):
     ds = _write_dataset(tmp_path / "ds", with_truth=False)
     outs = []
@@ -283,6 +285,7 @@ def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path):
     assert "oracle: skipped on 2 of 2 samples" in report and "| Oracle | skipped |" in report
 
 
+@pytest.mark.slow
 def test_enhance_fills_enhanced_images(tmp_path):
     ds = _write_dataset(tmp_path / "ds")
     r = CliRunner().invoke(main, ["evaluate", "--dataset", str(ds), "--out", str(tmp_path / "rep"),

@@ -1,5 +1,6 @@
 """The oracle's truth maps on a real (tiny) render: B off the mask is the sample's images, B on the
 mask is darker, t is the closed-form response-weighted Beer-Lambert transmission."""
+import pytest
 import numpy as np
 
 from simscatter.simulate.truth import compute_truth, response_weighted_transmission
@@ -16,6 +17,7 @@ def test_response_weighted_transmission_closed_form():
     np.testing.assert_allclose(got, (np.exp(-2 * L) + 2 * np.exp(-3 * L)) / 3, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_backscatter_truth_matches_the_sample_off_the_object(variant, quick_spec):
     from simscatter.capture import capture
     from simscatter.materials import load_material

@@ -140,6 +140,7 @@ def rig():
     return load_scene(DEFAULT)
 
 
+@pytest.mark.slow
 def test_max_depth_4_is_the_first_single_scattering_level(variant, rig):
     """Depth 3 renders exactly 0 (camera, two front-wall interfaces); depth 4 is single scattering
     (matched to Eq. 1 below); depth 5 adds double scattering."""
@@ -158,6 +159,7 @@ def test_max_depth_4_is_the_first_single_scattering_level(variant, rig):
     assert out[5] > 1.2 * out[4]     # 60 ml: double scattering adds > 20% (the report: ~70%)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dose", [10.0, 20.0, 30.0, 40.0, 50.0, 60.0])
 def test_single_scatter_render_matches_eq1(variant, rig, dose):
     from simscatter import validate as V
@@ -175,6 +177,7 @@ def test_single_scatter_render_matches_eq1(variant, rig, dose):
         assert s == pytest.approx(e, abs=0.02)
 
 
+@pytest.mark.slow
 def test_multiple_scattering_excess_grows_with_dose(variant, rig):
     from simscatter import validate as V
     st = V.Settings(width_px=6, height_px=5, spp_single=256, spp_full=256, n_seeds=2, supersample=2)
@@ -183,6 +186,7 @@ def test_multiple_scattering_excess_grows_with_dose(variant, rig):
     assert 1.0 < ex[0] < ex[1]
 
 
+@pytest.mark.slow
 def test_eq1_is_fast_and_converged(variant, rig):
     """A 306 x 256 frame (1/16 of the full one) in well under a second per million node-pixels;
     doubling the nodes changes nothing visible (the frame corner nearest the light is the worst)."""
@@ -255,6 +259,7 @@ def test_null_bsdf_panel_adds_to_what_is_behind(variant):
     assert S[..., 0].mean() == pytest.approx(5.3, rel=0.01), S[..., 0]   # 5.0 if it hid the environment
 
 
+@pytest.mark.slow
 def test_rig_eq1_matches_the_single_scatter_render(variant):
     """Eq. 1 with the rig's lights against simscatter_single (exactly one scattering event, Mitsuba's
     walls, phase function and medium) on a tiny frame at 30 ml: frame S0 within 3%, DoP within 0.02.
@@ -286,6 +291,7 @@ def test_rig_eq1_matches_the_single_scatter_render(variant):
         assert abs(r - 1.0) > 0.06, r
 
 
+@pytest.mark.slow
 def test_single_scatter_integrator_point_mode_equals_volpath_depth_4(variant):
     """simscatter_single with next-event estimation to a point light in the water against volpath
     max_depth 4 (the existing single-scatter reference): same frame sum within 3 combined SE and DoP."""

@@ -92,6 +92,7 @@ def twin(tmp_path_factory, variant):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("repo", list(CONFIG_PATHS))
 def test_export_tree_loads_through_each_repositorys_loader(twin, tmp_path, monkeypatch, repo):
     tree = tmp_path / "clone"
@@ -115,6 +116,7 @@ def test_export_tree_loads_through_each_repositorys_loader(twin, tmp_path, monke
     assert len(seen) == 3
 
 
+@pytest.mark.slow
 def test_export_refuses_real_files_and_bad_input(twin, tmp_path):
     tree = tmp_path / "clone"
     (tree / "Dataset" / "Baseline_Data").mkdir(parents=True)
@@ -129,6 +131,7 @@ def test_export_refuses_real_files_and_bad_input(twin, tmp_path):
     assert r.exit_code == 2
 
 
+@pytest.mark.slow
 def test_a_missing_key_fails_the_loader(twin, tmp_path):
     row = read_rows(str(twin / "train_list_withoutcleanwater.csv"))[0]
     m = scipy.io.loadmat(twin / "MuS-Polar3D_Mat" / row)
@@ -141,6 +144,7 @@ def test_a_missing_key_fails_the_loader(twin, tmp_path):
                 load_item(repo, str(tmp_path), row)
 
 
+@pytest.mark.slow
 def test_mat_keys_dtypes_and_encodings(twin):
     for p in sorted((twin / "MuS-Polar3D_Mat").glob("*.mat")):
         m = scipy.io.loadmat(p)
@@ -159,6 +163,7 @@ def test_mat_keys_dtypes_and_encodings(twin):
         np.testing.assert_allclose(m["IrawS"], polar.dolp(s) * m["images"].mean(-1), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_raw_folder_has_mask_normals_and_normal_exr(twin):
     for p in sorted((twin / "MuS-Polar3D_Mat").glob("*_0.mat")):
         name = p.stem
@@ -175,6 +180,7 @@ def test_raw_folder_has_mask_normals_and_normal_exr(twin):
         assert (n[~mask] == 0).all() and np.allclose(np.linalg.norm(n[mask], axis=-1), 1, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_stokes_exr_round_trip_equals_the_mat(twin):
     import json
     names = sorted(p.stem for p in (twin / "MuS-Polar3D_Mat").glob("*.mat"))
@@ -196,6 +202,7 @@ def test_stokes_exr_round_trip_equals_the_mat(twin):
         np.testing.assert_allclose(imgs, m["images"], atol=2e-6)
 
 
+@pytest.mark.slow
 def test_full_size_crop_rule_on_a_synthetic_sample(tmp_path):
     """The real 256 x 256 rule needs frames of at least 256 px: a synthetic sample through the writer."""
     from simscatter.capture import Capture

@@ -84,6 +84,7 @@ def test_edited_scene_base_or_replaced_mesh_is_refused_not_mixed(tmp_path, varia
 
 # ---- 2: every writing command takes the folder's lock ----------------------------------------
 
+@pytest.mark.slow
 def test_render_into_a_running_sweeps_folder_is_refused(tmp_path, variant):
     from simscatter.sweep.state import verified
     out = tmp_path / "sweep"
@@ -172,6 +173,7 @@ def _exits(images, meta):
     sys.exit(3)
 
 
+@pytest.mark.slow
 def test_evaluate_reports_bad_samples_and_runaway_methods_and_goes_on(tmp_path, monkeypatch):
     from test_descatter import _write_dataset
     ds = _write_dataset(tmp_path / "ds")
@@ -234,6 +236,7 @@ def test_evaluate_reports_bad_samples_and_runaway_methods_and_goes_on(tmp_path, 
 
 # ---- 6: kill -9 mid-write leaves no temporary anywhere after the rerun ----------------------------
 
+@pytest.mark.slow
 def test_temporaries_of_a_killed_write_in_3d_and_truth_are_cleaned(tmp_path, variant):
     out = tmp_path / "out"
     for rel in ("MuS-Polar3D_3D/Sphere.obj", "MuS-Polar3D_Truth/Sphere_front_1.npz"):
@@ -251,6 +254,7 @@ def test_temporaries_of_a_killed_write_in_3d_and_truth_are_cleaned(tmp_path, var
 
 # ---- 7: a coordinator's workers die with it ---------------------------------------------------------
 
+@pytest.mark.slow
 def test_kill_9_of_a_pool_sweep_ends_its_workers(tmp_path):
     out = tmp_path / "pool"
     cmd = [sys.executable, "-m", "simscatter.cli", "sweep", "--scene", str(QUICK), "--objects", "sphere,vase,torus",
@@ -381,6 +385,7 @@ def test_out_naming_a_file_and_an_absurd_calibration_are_one_line(tmp_path):
 
 # ---- 14: a set too large to plan is refused at once; a long run says how long first ---------------
 
+@pytest.mark.slow
 def test_huge_count_is_refused_before_planning_and_runs_print_an_estimate(tmp_path, variant):
     import resource
     from simscatter.capture import estimate

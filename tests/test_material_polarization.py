@@ -64,6 +64,7 @@ def test_diffuse_polarization_is_fresnel_transmission_and_radial(variant, name):
     assert np.median(_angle_to(aop[sel], radial[sel])) < 2.0  # radial: in the plane of the normal
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", material_names())
 @pytest.mark.parametrize("half_angle", [30.0, 56.3, 70.0])
 def test_specular_polarization_is_fresnel_reflection_and_tangential(variant, name, half_angle):
@@ -85,6 +86,7 @@ def test_specular_polarization_is_fresnel_reflection_and_tangential(variant, nam
     assert np.average(_angle_to(polar.aolp(s)[lit], np.pi / 2), weights=w) < 2.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", material_names())
 def test_each_preset_is_its_diffuse_plus_its_specular_part(variant, name):
     """What the closed-form tests check per lobe holds in the full preset: its Stokes image is the

@@ -13,6 +13,7 @@ from simscatter.medium import RENDER_WAVELENGTH_NM, coefficients
 from conftest import DEFAULT, QUICK
 
 
+@pytest.mark.slow
 def test_coefficients_follow_the_optics_model(quick_spec):
     c = coefficients(quick_spec, 30.0)
     mo = optics.medium_optics("intralipid20", 30.0, 36000.0, np.array([450.0, 550.0, 650.0]),

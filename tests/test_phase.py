@@ -100,6 +100,7 @@ def test_basis_rotation_equals_mitsubas(variant):
     assert np.allclose(np.array(ours), np.array(ref), atol=2e-5)
 
 
+@pytest.mark.slow
 def test_eval_matches_the_table_at_the_path_wavelengths(variant):
     """Every channel reads its own wavelength: bilinear in (wavelength, mu)."""
     dr, mi = _mi(variant)
@@ -172,6 +173,7 @@ def test_sampling_inverts_the_density_inside_each_interval(variant, il20):
     assert np.array(weight)[0, 0, 0] == pytest.approx(1.0, abs=1e-4)  # value / pdf = 1 at the first wavelength
 
 
+@pytest.mark.slow
 def test_chi2_forward_peaked_milk(variant):
     t = _table("whole_milk", (500.0, 600.0))
     assert t.g.min() > 0.9
@@ -292,6 +294,7 @@ def test_white_furnace_conserves_energy(variant):
         assert abs(S[1]) < 0.01 * S[0] and abs(S[2]) < 0.01 * S[0]
 
 
+@pytest.mark.slow
 def test_depolarized_mie_renders_what_tabphase_renders(variant, il20):
     """Same table: the unpolarized plugin and Mitsuba's tabphase render the same S0 with multiple
     scattering (side-lit cube, optical depth 2, albedo 0.9), pixel by pixel within the noise. They
@@ -311,6 +314,7 @@ def test_depolarized_mie_renders_what_tabphase_renders(variant, il20):
     assert abs(hg.mean() - b.mean()) > 10 * noise / np.sqrt(a.size)
 
 
+@pytest.mark.slow
 def test_scalar_variant_plugin_agrees(variant, il20):
     """The plugins also load and evaluate in the scalar variant (one Python call per lane)."""
     code = """
@@ -346,6 +350,7 @@ def _tank_backscatter(spec, dose_ml):
     return shot.render(scene, 1)[~shot.trace(scene).mask].mean(0)
 
 
+@pytest.mark.slow
 def test_tank_veiling_light_is_polarized_by_mie_scattering(variant, quick_spec):
     """Under the rig's ceiling light the veiling light is partially polarized, horizontally (the
     scattering plane is vertical); hg leaves only the weak polarization of the glass and backdrop."""

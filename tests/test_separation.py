@@ -9,6 +9,7 @@ from simscatter.cli import main
 from conftest import QUICK
 
 
+@pytest.mark.slow
 def test_parts_add_up_to_the_full_render(variant, quick_spec):
     from simscatter.capture import capture
     from simscatter.materials import load_material
@@ -27,6 +28,7 @@ def test_parts_add_up_to_the_full_render(variant, quick_spec):
     assert st["specular"][..., 0][m].sum() - st["absorber"][..., 0][m].sum() > 0.001 * obj
 
 
+@pytest.mark.slow
 def test_render_separate_writes_the_keys(variant, tmp_path):
     r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "30", "--index", "1", "--width", "24",
                                   "--height", "20", "--spp", "4", "--separate", "--exr", "--out", str(tmp_path)])

@@ -94,6 +94,7 @@ def test_bad_ranges_are_refused(tmp_path):
             load_material(str(tmp_path / "x.toml"))
 
 
+@pytest.mark.slow
 def test_mesh_vertex_colours_become_the_albedo(tmp_path, variant):
     """A sphere coloured bright on its right half and dark on its left renders that way; with
     object.albedo = "material" the colours are ignored."""

@@ -53,6 +53,7 @@ def reference(tmp_path_factory, variant):
 
 # ---- plan ------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_seed_is_derived_stably():
     s = P.derive_seed(11, "Sphere", "left", 2)
     h = hashlib.sha256(b"Sphere").digest()
@@ -126,6 +127,7 @@ def test_sweep_gives_each_object_one_texture_pattern():
 
 # ---- reuse of the clean capture ----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_reference_reuse_gives_the_same_bytes(variant, quick_spec):
     from simscatter.capture import capture
     from simscatter.materials import load_material
@@ -150,6 +152,7 @@ def _rows(path):
         return list(csv.reader(f))
 
 
+@pytest.mark.slow
 def test_layout_csvs_and_keys(reference):
     d = reference
     for name in NAMES:
@@ -187,6 +190,7 @@ def test_doses_reuse_clean_and_ground_truth(reference):
     assert side[2]["sweep"]["correlated_sampling"] is True and "same seed" in side[2]["sweep"]["correlated_sampling_note"]
 
 
+@pytest.mark.slow
 def test_rerun_verifies_and_redoes_a_damaged_sample(reference, tmp_path):
     import shutil
     out = tmp_path / "copy"
@@ -199,6 +203,7 @@ def test_rerun_verifies_and_redoes_a_damaged_sample(reference, tmp_path):
     assert tree(out) == tree(reference)
 
 
+@pytest.mark.slow
 def test_kill_9_and_resume_gives_the_same_tree(reference, tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "simscatter.cli"] + SWEEP + ["--out", str(out)]
@@ -271,6 +276,7 @@ def test_bad_input_exit_2_nothing_written(tmp_path, extra, needle):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_other_inputs_into_a_finished_folder_are_refused(reference, tmp_path):
     import shutil
     out = tmp_path / "other"
@@ -279,6 +285,7 @@ def test_other_inputs_into_a_finished_folder_are_refused(reference, tmp_path):
     assert r.exit_code == 2 and "holds a sweep with other inputs" in r.output
 
 
+@pytest.mark.slow
 def test_pretrain_records_the_sampled_parameters(tmp_path, variant):
     out = tmp_path / "pre"
     r = CliRunner().invoke(main, ["pretrain", "--scene", str(QUICK), "--objects", "sphere,torus:unglazed_ceramic",
@@ -308,6 +315,7 @@ def _die_once(marker_dir, job, out, skip=(), threads=None, on_sample=None):
     return run_job(job, out, skip, threads, on_sample)
 
 
+@pytest.mark.slow
 def test_process_pool_same_bytes_and_dead_worker_retried(reference, tmp_path):
     from simscatter.sweep.executors import ProcessPool
     from simscatter.sweep.run import run_plan
@@ -325,6 +333,7 @@ def test_process_pool_same_bytes_and_dead_worker_retried(reference, tmp_path):
     assert a == b
 
 
+@pytest.mark.slow
 def test_two_worker_local_cluster_same_bytes(reference, tmp_path):
     pytest.importorskip("dask.distributed")
     out = tmp_path / "dask"
@@ -334,6 +343,7 @@ def test_two_worker_local_cluster_same_bytes(reference, tmp_path):
     assert tree(out) == tree(reference)
 
 
+@pytest.mark.slow
 def test_dask_worker_that_dies_has_its_job_retried(tmp_path, variant):
     pytest.importorskip("dask.distributed")
     import cloudpickle
@@ -350,6 +360,7 @@ def test_dask_worker_that_dies_has_its_job_retried(tmp_path, variant):
     assert s.ok == 2 and s.failed == 0
 
 
+@pytest.mark.slow
 def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant):
     """--truth writes the oracle's maps for every turbid sample (checksummed like its other files),
     and `simscatter evaluate` on the sweep then scores the oracle instead of skipping it."""
@@ -369,6 +380,7 @@ def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant):
     assert "oracle: skipped" not in report and "| Oracle | skipped |" not in report
 
 
+@pytest.mark.slow
 def test_pretrain_draws_pose_and_can_draw_turbidity_in_ntu(variant):
     """Pose (yaw, tilt) is drawn in its ranges; with an NTU range each sample's dose is the one at
     which the scene's turbidity curve reads the drawn NTU."""

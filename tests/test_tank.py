@@ -32,6 +32,7 @@ def _trace_layers(d, hw, hg, ha):
     return u * rho[:, None], ok
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rho_m", [0.0, 0.3, 0.9, 1.6])
 def test_layer_jacobian_matches_brute_force_ray_sampling(mi_dr, rho_m):
     """d omega / dA on the far plane: rays shot uniformly into a small cone around the solved
@@ -190,6 +191,7 @@ def _render(spec, integrator, dose, seeds, spp):
     return np.stack([shot.render(scene, seed, spp) for seed in seeds])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dose_ml", [0.0, 10.0, 30.0, 60.0])
 def test_unbiased_against_volpath(mi_dr, dose_ml):
     """Default rig (vase, resin, ceiling panel and room light), 32x27 px: S0, S1, S2 means over the

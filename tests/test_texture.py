@@ -44,6 +44,7 @@ def test_solid_noise_is_unit_seeded_and_band_limited():
     assert np.abs(T.solid_noise(pts + [step, 0, 0], 0) - n0).max() <= kmax * step
 
 
+@pytest.mark.slow
 def test_subdivision_keeps_the_shape_and_its_smooth_normals():
     m = normalise(builtin("capsule"), 0.12)
     f, x = T.subdivide(m, vertex_values=m.vertices[:, 0])
@@ -80,6 +81,7 @@ def rig_traces(variant):
     return mat, out
 
 
+@pytest.mark.slow
 def test_texture_levels_fall_in_the_papers_lbp_ranges(rig_traces):
     mat, traces = rig_traces
     for world, greys, gt in traces:
@@ -99,6 +101,7 @@ def test_bad_texture_level_is_refused(tmp_path):
         load_scene(bad)
 
 
+@pytest.mark.slow
 def test_textured_capture_records_its_level(tmp_path, variant):
     """A capture with a texture: the sidecar names the level, the seed and the measured statistic;
     the same texture_seed gives the same pattern in another view (it belongs to the object)."""

@@ -12,6 +12,7 @@ def rig():
     return load_scene(DEFAULT)
 
 
+@pytest.mark.slow
 def test_beer_lambert_within_one_percent(variant, rig):
     """Unscattered light through 0.3 m of water at optical depths 0.1, 1 and 3 (flat c): within 1% of
     exp(-c d), and the Monte Carlo error small enough for that to mean something."""
@@ -27,6 +28,7 @@ def test_beer_lambert_within_one_percent(variant, rig):
     assert abs(r3.rendered - r3.expected * np.exp(-0.05 * 3.0)) > 5 * r3.rel_se * r3.expected
 
 
+@pytest.mark.slow
 def test_schechner_karpel_b_inf_is_biased_by_the_finite_tank(variant, rig):
     """SK takes object-free pixels as B_inf; through a tank of finite depth they show B_inf (1 - t_bg),
     so the estimate is low by about that factor, most at low dose (clear water, t_bg near 1)."""
@@ -56,6 +58,7 @@ def test_malus_check_would_see_a_wrong_leak(monkeypatch):
     assert rows[0]["max_rel_err"] > 1e-3
 
 
+@pytest.mark.slow
 def test_validate_command_writes_the_report(variant, tmp_path):
     from simscatter.cli import main
     out = tmp_path / "val"

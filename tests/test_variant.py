@@ -1,4 +1,5 @@
 """Variant choice: LLVM when a libLLVM >= 16 exists, else the scalar fallback, announced once."""
+import pytest
 import os
 import subprocess
 import sys
@@ -42,6 +43,7 @@ def test_no_usable_llvm_falls_back_to_scalar_and_says_so(tmp_path):
     assert r.stderr.count("warning") == 1 and "scalar" in r.stderr
 
 
+@pytest.mark.slow
 def test_scalar_ground_truth_equals_llvm(tmp_path, variant):
     args = ["render", "--scene", str(QUICK), "--dose-ml", "0", "--width", "24", "--height", "20", "--spp", "1"]
     r1 = _cli([*args, "--out", str(tmp_path / "s")], {"SIMSCATTER_VARIANT": "scalar_spectral_polarized"})
