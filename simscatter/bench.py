@@ -27,13 +27,13 @@ from .simulate import Shot, backend
 
 def _polarizer_extra(shot: Shot, theta_deg: float) -> dict:
     """The naive capture's scene changes: plain volpath, a polarizer sheet just in front of the camera."""
-    from .render.scene import polarizer_sheet
+    from .simulate import polarizer_sheet
     return {"integrator": {"type": "volpath", "max_depth": shot.spec.render.max_depth},
             "analyzer": polarizer_sheet(shot.camera.origin_m[2] - 0.01, theta_deg, 0.005)}
 
 
 def _naive(spec, material, dose_ml, spp, seed):
-    from .render.stokes import render_film
+    from .simulate import render_film
     t0 = time.perf_counter()
     shot = Shot(spec, material, "front", dose_ml)
     images = []
@@ -48,7 +48,7 @@ def _efficiency(spec, material, dose_ml, spp):
     """Noise of I_0 at equal spp: from the Stokes render vs through a polarizer sheet (theta = 0).
     Returns (ours, naive) relative per-pixel noise over the whole frame."""
     from . import polar
-    from .render.stokes import LUMINANCE, render_film
+    from .simulate import LUMINANCE, render_film
     shot = Shot(spec, material, "front", dose_ml)
     ours = shot.scene(albedo=False, spp=spp)
     a, b = (polar.four_angles(shot.render(ours, s))[..., 0] for s in (21, 22))
@@ -91,7 +91,7 @@ INTEGRATORS = (("volpath", "volpath", None),
 def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(11, 12)):
     """Two seeds of S0 after a warm-up render (kernel compiled): (seconds per render, relative
     noise on the object and on the backdrop, as :func:`_noise`, and the region means)."""
-    from .render.scene import tank_integrator
+    from .simulate import tank_integrator
     shot = Shot(spec.with_overrides({"render.integrator": integrator}), material, "front", dose_ml)
     extra = {"integrator": tank_integrator(shot.spec, switches)} if switches else None
     scene = shot.scene(albedo=False, spp=spp, extra=extra)

@@ -19,8 +19,8 @@ from . import camera, texture
 from .config import SceneSpec, SpecError
 from .materials import MaterialSpec
 from .medium import MediumCoefficients
-from .render.groundtruth import GroundTruth
 from .simulate import (  # noqa: F401 (ObjectInTank, object_in_tank, rendered_spec: re-exported)
+    GroundTruth,
     ObjectInTank,
     Shot,
     backend,

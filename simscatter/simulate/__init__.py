@@ -5,6 +5,10 @@ scenes a capture, the oracle's truth (:mod:`.truth`), the separation, validation
 the benchmarks need, and renders and traces them through :mod:`simscatter.render`, the only
 package that imports Mitsuba and Dr.Jit.
 """
+from ..render.groundtruth import GroundTruth
+from ..render.scene import polarizer_sheet, tank_integrator  # the benchmarks' scene changes
+from ..render.stokes import LUMINANCE, render_film, render_stokes
+from ..render.variant import set_threads
 from .shot import (
     UNIT_GLOW,
     ObjectInTank,
@@ -30,5 +34,6 @@ def scene_response(spec):
     return _response(spec)
 
 
-__all__ = ["UNIT_GLOW", "ObjectInTank", "Shot", "absorber", "backend", "develop", "object_in_tank",
-           "rendered_spec", "scene_response", "sensor_noise", "to_output_size"]
+__all__ = ["LUMINANCE", "UNIT_GLOW", "GroundTruth", "ObjectInTank", "Shot", "absorber", "backend", "develop", "object_in_tank",
+           "polarizer_sheet", "render_film", "render_stokes", "rendered_spec", "scene_response", "set_threads",
+           "tank_integrator", "sensor_noise", "to_output_size"]

@@ -72,7 +72,7 @@ def _exit_with_parent(parent: int) -> None:
 
 
 def _init_worker(threads: int, parent: int) -> None:
-    from ..render.variant import set_threads
+    from ..simulate import set_threads
     _exit_with_parent(parent)
     set_threads(threads)
 

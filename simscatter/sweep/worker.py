@@ -8,7 +8,7 @@ import os
 import time
 from pathlib import Path
 
-from ..render import variant
+from ..simulate import set_threads
 from .plan import Job
 from .state import file_sha256
 
@@ -65,7 +65,7 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
         return records
     t0 = time.perf_counter()
     try:
-        variant.set_threads(threads)
+        set_threads(threads)
         spec = job.spec()
         mat = load_material(job.material)
         if job.material_params:

@@ -38,7 +38,7 @@ from .. import eq1, polar
 from ..config import SpecError
 from ..geometry import AIR_IOR, backdrop_geometry, camera_geometry
 from ..medium import coefficients
-from ..simulate import rig, scene_response
+from ..simulate import render_stokes, rig, scene_response
 from ..simulate.rig import line_of_sight, render_mean_se, seeds, sized
 
 SINGLE_SCATTER_MAX_DEPTH = 4
@@ -223,7 +223,6 @@ def measure_backdrop(spec, medium, n_px: int = BACKDROP_PX, spp: int = BACKDROP_
     scattering requires of every light path it counts. Approximations (shared by Eq. 1 and the
     reference render): the backdrop's radiance is taken as unpolarized and the same in every
     direction (its pplastic lobe is broad, alpha 0.6), as measured along the normal."""
-    from ..render.stokes import render_stokes
     img = render_stokes(rig.backdrop_scene(spec, medium, n_px, spp), seed, spp)
     return np.maximum(img[..., 0], 0.0)
 
@@ -359,7 +358,6 @@ def beer_lambert(spec, st: Settings, taus=None, spectral=False, dose_ml=None) ->
         c = float(tau) / spec.tank.inner_depth_m       # sigma_t at 550 nm [1/m]
         scene = panel_scene(spec, med, c * shape, st.bl_spp)
         t0 = time.perf_counter()
-        from ..render.stokes import render_stokes
         sums = np.array([render_stokes(scene, s, st.bl_spp)[..., 0][lit].sum() for s in bl_seeds])
         dt = time.perf_counter() - t0
         del scene

@@ -23,6 +23,7 @@ import json
 import os
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.io
@@ -30,9 +31,11 @@ from PIL import Image
 
 from .. import polar, priors
 from .._atomic import staging_dir
-from ..capture import Capture
 from ..descatter.sfp import relative_ior
 from . import exr as _exr
+
+if TYPE_CHECKING:  # the writer takes a capture's data; it does not run one
+    from ..capture import Capture
 
 POL_DIR, MAT_DIR, RAW_DIR = "MuS-Polar3D_Pol", "MuS-Polar3D_Mat", "MuS-Polar3D_Raw"
 EXR_DIR = "MuS-Polar3D_EXR"
