@@ -62,6 +62,7 @@ def _rss_mb(pid: int) -> float:
 
 # ---- 1: the fingerprint covers the inputs' contents -------------------------------------------
 
+@pytest.mark.slow
 def test_edited_scene_base_or_replaced_mesh_is_refused_not_mixed(tmp_path, variant):
     import trimesh
     for name in ("quick.toml", "mus_polar3d.toml"):

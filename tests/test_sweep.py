@@ -179,6 +179,7 @@ def test_layout_csvs_and_keys(reference):
     assert "12 of 12 samples written" in readme and "--doses 0,30,60" in readme
 
 
+@pytest.mark.slow
 def test_doses_reuse_clean_and_ground_truth(reference):
     m = {k: scipy.io.loadmat(reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.mat") for k in range(3)}
     side = [json.loads((reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.json").read_text()) for k in range(3)]
