@@ -47,6 +47,9 @@ class MediumCoefficients:
     phase_g: float             # g at 550 nm, for the (scalar) Henyey-Greenstein phase function
     phase_model: str = "hg"    # "mie" (full scattering matrix, phase_table) or "hg" (unpolarized)
     phase_key: tuple = field(default=(), repr=False, compare=False)  # arguments of the Mie table
+    #: sigma_s + sigma_a as the optics computed it (:class:`simscatter.optics.MediumOptics`), the one
+    #: place it is derived; left out of the sidecar's field list (its summary has it at 450/550/650 nm)
+    sigma_t_per_m: tuple = field(default=(), repr=False)
 
     @property
     def phase_table(self) -> PhaseTable | None:
@@ -55,19 +58,15 @@ class MediumCoefficients:
         return _phase_table(*self.phase_key) if self.phase_key else None
 
     @property
-    def sigma_t_per_m(self) -> np.ndarray:
-        return np.asarray(self.sigma_s_per_m) + np.asarray(self.sigma_a_per_m)
-
-    @property
     def albedo(self) -> np.ndarray:
-        st = self.sigma_t_per_m
+        st = np.asarray(self.sigma_t_per_m)
         return np.divide(np.asarray(self.sigma_s_per_m), st, out=np.zeros_like(st), where=st > 0)
 
     def at(self, name: str, wavelength_nm: float) -> float:
         return float(np.interp(wavelength_nm, self.wavelength_nm, np.asarray(getattr(self, name))))
 
     def to_dict(self) -> dict:
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "phase_key"}
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("phase_key", "sigma_t_per_m")}
         for k in ("wavelength_nm", "sigma_s_per_m", "sigma_a_per_m", "g"):
             d[k] = list(d[k])
         t = self.phase_table
@@ -173,6 +172,7 @@ def coefficients(spec: SceneSpec, dose_ml: float, stock=None, scale: float | Non
         ntu=float(turb), concentration_scale=float(scale), wavelength_nm=tuple(grid.tolist()),
         sigma_s_per_m=tuple(np.asarray(mo.sigma_s_per_m, float).tolist()),
         sigma_a_per_m=tuple(np.asarray(mo.sigma_a_per_m, float).tolist()), g=tuple(g.tolist()),
+        sigma_t_per_m=tuple(np.asarray(mo.sigma_t_per_m, float).tolist()),
         phase_g=float(np.clip(np.interp(PHASE_REFERENCE_NM, grid, g), -0.99, 0.99)),
         phase_model=model, phase_key=key)
 
