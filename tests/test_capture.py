@@ -9,18 +9,16 @@ from PIL import Image
 
 from simscatter.cli import main
 from simscatter.materials import load_material
-from simscatter.medium import coefficients
-from simscatter.shapes import builtin, normalise, view_rotation
 
 from conftest import QUICK
 
 
 def _scene(spec, extra=None, spp=None, dose=20.0):
-    from simscatter.render.scene import load_scene, place_object
-    mesh = place_object(normalise(builtin("sphere"), spec.object.size_m), view_rotation("front"), [0, 0, 0])
-    return load_scene(spec, load_material("glazed_ceramic"), coefficients(spec, dose), mesh, spp=spp, extra=extra)
+    from simscatter.simulate import Shot
+    return Shot(spec, load_material("glazed_ceramic"), "front", dose).scene(albedo=False, spp=spp, extra=extra)
 
 
+@pytest.mark.slow
 def test_four_angles_match_polarizer_renders(variant, quick_spec):
     """I_t from the one Stokes render equals a render through a real `polarizer` (theta = -t)."""
     from simscatter import polar
@@ -58,6 +56,7 @@ def _files(d):
     return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_layout_and_keys(rendered):
     a = rendered / "a"
     for name in ("Sphere_front_3", "Sphere_front_0"):
@@ -83,6 +82,7 @@ def test_layout_and_keys(rendered):
     assert np.array_equal(turbid["enhanced_images"], turbid["images"])  # never the clean ground truth
 
 
+@pytest.mark.slow
 def test_stokes_identities(rendered):
     m = scipy.io.loadmat(rendered / "a" / "MuS-Polar3D_Mat" / "Sphere_front_3.mat")
     i = m["images"].astype(np.float64)
@@ -92,6 +92,7 @@ def test_stokes_identities(rendered):
     assert np.allclose(m["P"][..., 0], i.mean(-1), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_other_seed_differs(rendered):
     a, b, c = (_files(rendered / x) for x in "abc")
     assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
@@ -106,7 +107,7 @@ def _run(args):
 @pytest.mark.parametrize("extra,needle", [
     (["--mesh", "/nonexistent/x.obj"], "mesh file not found"),
     (["--material", "marble"], "unknown material"),
-    (["--dose-ml", "-5"], "must be a finite number >= 0"),
+    (["--dose-ml", "-5"], "dose_ml = -5.0 outside the allowed range"),
     (["--width", "0"], "--width = 0 must be >= 1"),
     (["--view", "under"], "--view"),
     (["--mesh", "JUNK"], "cannot read mesh|no triangles"),

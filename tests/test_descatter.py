@@ -149,7 +149,7 @@ def test_load_method_kinds_and_bad_names():
 
 
 def test_rho_d_matches_atkinson_hancock_and_inverts():
-    # n = 1.5 in air at zenith 30/60/70/80 deg (optics-reference.md)
+    # n = 1.5 in air at zenith 30/60/70/80 deg: Atkinson & Hancock 2006, Eq. 3 evaluated by hand
     got = sfp.rho_diffuse(np.radians([30, 60, 70, 80]), 1.5)
     np.testing.assert_allclose(got, [0.017, 0.096, 0.155, 0.25], atol=0.004)
     th = np.radians(np.linspace(1, 89, 89))
@@ -230,6 +230,7 @@ def _rows(csv_path):
         return list(csv.DictReader(fh))
 
 
+@pytest.mark.slow
 def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path):
     ds = _write_dataset(tmp_path / "ds")
     ok_cmd = f'{sys.executable} -c "import numpy, sys; numpy.save(sys.argv[2], numpy.load(sys.argv[1]))" {{input}} {{output}}'
@@ -269,6 +270,7 @@ def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path):
                 assert np.isfinite(float(row[key]))
 
 
+@pytest.mark.slow
 def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path):
     ds = _write_dataset(tmp_path / "ds", with_truth=False)
     outs = []
@@ -283,6 +285,7 @@ def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path):
     assert "oracle: skipped on 2 of 2 samples" in report and "| Oracle | skipped |" in report
 
 
+@pytest.mark.slow
 def test_enhance_fills_enhanced_images(tmp_path):
     ds = _write_dataset(tmp_path / "ds")
     r = CliRunner().invoke(main, ["evaluate", "--dataset", str(ds), "--out", str(tmp_path / "rep"),

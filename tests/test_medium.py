@@ -13,6 +13,7 @@ from simscatter.medium import RENDER_WAVELENGTH_NM, coefficients
 from conftest import DEFAULT, QUICK
 
 
+@pytest.mark.slow
 def test_coefficients_follow_the_optics_model(quick_spec):
     c = coefficients(quick_spec, 30.0)
     mo = optics.medium_optics("intralipid20", 30.0, 36000.0, np.array([450.0, 550.0, 650.0]),
@@ -49,7 +50,8 @@ def test_scene_uses_the_spectral_medium(variant, quick_spec):
     assert hg["tank_water"]["interior"]["phase"] == {"type": "hg", "g": pytest.approx(c.at("g", 550.0), abs=1e-6)}
 
 
-@pytest.mark.parametrize("dose,msg", [(-1.0, ">= 0"), (float("nan"), "finite"), (1e6, "dose")])
+@pytest.mark.parametrize("dose,msg", [(-1.0, r"dose_ml = -1.0 outside the allowed range \[0, "), (float("nan"), "dose_ml = nan outside"),
+                                      (1e6, "dose")])
 def test_bad_doses(quick_spec, dose, msg):
     with pytest.raises(SpecError, match=msg):
         coefficients(quick_spec, dose)

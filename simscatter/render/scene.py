@@ -3,81 +3,25 @@
 World frame = tank frame: origin at the tank centre, +y up, +z towards the camera, metres.
 The tank is two nested smooth dielectric boxes: air|glass (outer faces) and glass|water (inner
 faces, whose interior is the homogeneous medium). Light comes from a constant environment outside
-the tank and, optionally, a ceiling panel above it; it reaches the water only by path sampling,
-because smooth glass blocks next-event estimation (facts file), so both are large: a small bright
-lamp would be found by few paths and be noisy.
+the tank and, optionally, a ceiling panel above it. Smooth glass is a delta BSDF, so Mitsuba's own
+next-event estimation cannot pass it: volpath finds both only by path sampling; ``simscatter_tank``
+(:mod:`.tank`) connects the panel through the walls. Both are large: a small bright lamp would be
+found by few paths and be noisy. The scenes are composed in :mod:`simscatter.simulate`.
 """
 from __future__ import annotations
-
-import dataclasses
-from dataclasses import dataclass
-
 
 import numpy as np
 import trimesh
 
 from ..config import SceneSpec
+from ..geometry import AIR_IOR, BACKDROP_IOR, CameraGeometry, backdrop_geometry, camera_geometry, place_object  # noqa: F401
 from ..materials import MaterialSpec, bsdf_dict, check_scene_dict
 from ..medium import MediumCoefficients
 from ..spectra import radiance_dict
-from . import sensor, tank
+from . import phase, sensor, tank
 from .stokes import LUMINANCE
 
-AIR_IOR = 1.000277
-BACKDROP_IOR = 1.5
 OBJECT_ID, WATER_ID, GLASS_ID, BACKDROP_ID = "object", "tank_water", "tank_glass", "backdrop"
-
-
-@dataclass(frozen=True)
-class CameraGeometry:
-    """Pinhole camera outside the front wall. Camera frame: x right, y up, z towards the camera."""
-    origin_m: tuple
-    right: tuple
-    up: tuple
-    forward: tuple
-    fov_x_deg: float
-    width_px: int
-    height_px: int
-    focal_length_px: float
-
-    def intrinsics(self) -> dict:
-        return {"fx_px": self.focal_length_px, "fy_px": self.focal_length_px,
-                "cx_px": self.width_px / 2.0, "cy_px": self.height_px / 2.0,
-                "width_px": self.width_px, "height_px": self.height_px, "fov_x_deg": self.fov_x_deg}
-
-    def world_to_camera(self) -> np.ndarray:
-        """4x4 matrix taking world points (m) to the camera frame (x right, y up, z to the camera)."""
-        rot = np.array([self.right, self.up, [-c for c in self.forward]])
-        m = np.eye(4)
-        m[:3, :3] = rot
-        m[:3, 3] = -rot @ np.asarray(self.origin_m)
-        return m
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["world_to_camera"] = self.world_to_camera().tolist()
-        d["intrinsics"] = self.intrinsics()
-        return d
-
-
-def camera_geometry(spec: SceneSpec) -> CameraGeometry:
-    cam, tank = spec.camera, spec.tank
-    z = 0.5 * tank.inner_depth_m + tank.wall_thickness_m + cam.standoff_m
-    pitch_mm = cam.sensor_width_mm / spec.width_px  # effective pitch of one output pixel
-    return CameraGeometry(origin_m=(0.0, 0.0, z), right=(1.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
-                          forward=(0.0, 0.0, -1.0), fov_x_deg=cam.fov_x_deg, width_px=spec.width_px,
-                          height_px=spec.height_px, focal_length_px=cam.focal_length_mm / pitch_mm)
-
-
-def place_object(mesh: trimesh.Trimesh, rotation: np.ndarray, offset_m) -> trimesh.Trimesh:
-    """Rotate a normalised mesh about the tank centre and move it by ``offset_m``."""
-    m = np.eye(4)
-    m[:3, :3] = rotation
-    m[:3, 3] = offset_m
-    out = mesh.copy()
-    out.vertex_normals = mesh.vertex_normals  # a copy drops stored normals (subdivided, scanned)
-    out.apply_transform(m)                    # ...which this then rotates with the mesh
-    return out
 
 
 def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None,
@@ -123,6 +67,15 @@ def _regular(wavelength_nm, values) -> dict:
             "values": ", ".join(repr(float(v)) for v in np.asarray(values, float))}
 
 
+def phase_dict(medium: MediumCoefficients) -> dict:
+    """The Mitsuba phase function of the medium: ``simscatter_mie`` with its Mie table, an isotropic
+    placeholder for clear water (nothing scatters), or Henyey-Greenstein (``medium.phase = "hg"``)."""
+    if medium.phase_model == "mie":
+        table = medium.phase_table
+        return phase.mie_props(table) if table is not None else {"type": "isotropic"}
+    return {"type": "hg", "g": medium.phase_g}
+
+
 def _integrator(spec: SceneSpec) -> dict:
     """The scene's integrator (``render.integrator``: simscatter_tank, or Mitsuba's volpath as the
     reference) inside the sensor's spectral response. The scalar variant would call Python
@@ -139,16 +92,14 @@ def _integrator(spec: SceneSpec) -> dict:
     return sensor.integrator_dict(inner, *sensor.scene_response(spec))
 
 
-def backdrop_geometry(spec: SceneSpec) -> tuple[float, float]:
-    """(z of the backdrop plane, half size of the square backdrop) [m]: ``gap_m`` behind the back
-    wall's outer face, large enough to fill every view through the tank."""
-    ho = 0.5 * np.array([spec.tank.inner_width_m, spec.tank.inner_height_m, spec.tank.inner_depth_m]) \
-        + spec.tank.wall_thickness_m
-    return -(float(ho[2]) + spec.backdrop.gap_m), 4.0 * float(ho.max()) + 2.0 * spec.backdrop.gap_m
+def tank_integrator(spec: SceneSpec, switches: dict) -> dict:
+    """``simscatter_tank`` with some of its techniques switched (e.g. ``{"wall_nee": False}``: the
+    integrator benchmark), inside the sensor's spectral response."""
+    return sensor.integrator_dict(dict(tank.integrator_dict(spec), **switches), *sensor.scene_response(spec))
 
 
 def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients, spp: int | None = None) -> dict:
-    """The Mitsuba scene as plain data, without the object (added by :func:`load_scene`)."""
+    """The Mitsuba scene as plain data, without the object (added by :func:`build_scene`)."""
     import mitsuba as mi
     T = mi.ScalarTransform4f
     tank, cam = spec.tank, camera_geometry(spec)
@@ -173,7 +124,7 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
                    "interior": {"type": "homogeneous", "scale": 1.0,
                                 "sigma_t": _regular(medium.wavelength_nm, medium.sigma_t_per_m),
                                 "albedo": _regular(medium.wavelength_nm, medium.albedo),
-                                "phase": medium.phase_dict()}},
+                                "phase": phase_dict(medium)}},
         BACKDROP_ID: {"type": "rectangle",
                       "to_world": T().translate([0.0, 0.0, backdrop_z]).scale([backdrop_half, backdrop_half, 1.0]),
                       "bsdf": {"type": "pplastic", "diffuse_reflectance": _spectrum(spec.backdrop.reflectance),
@@ -202,15 +153,17 @@ def polarizer_sheet(z_m: float, theta_deg: float, half_size_m: float) -> dict:
 
 
 def register_plugins() -> None:
-    """Register simscatter's Mitsuba plugins (phase functions, integrators) with the active variant."""
-    from . import phase, single
+    """Set the variant up (idempotent) and register simscatter's Mitsuba plugins (phase functions,
+    integrators) with it."""
+    from . import single, variant
+    variant.setup()
     phase.register()
     sensor.register()
     tank.register()
     single.register()
 
 
-def load_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients,
+def build_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients,
                object_world: trimesh.Trimesh, spp: int | None = None, extra: dict | None = None,
                vertex_rgb: np.ndarray | None = None, object_emitter: dict | None = None):
     """Build the Mitsuba scene; ``extra`` adds or replaces top-level entries (benchmarks, tests);
@@ -222,4 +175,75 @@ def load_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     d[OBJECT_ID] = _mitsuba_mesh(object_world, bsdf_dict(material, spec.tank.water_ior), vertex_rgb, object_emitter)
     if extra:
         d.update(extra)
+    return mi.load_dict(d)
+
+
+# ----------------------------------------------------------------------------------------------
+# The object-free tank and its parts (validation's scenes, composed in simscatter.simulate.rig)
+
+#: a tiny sphere far below the tank: ground truth traces need a shape called "object"; no effect
+DUMMY_OBJECT = {"type": "sphere", "radius": 1e-4, "center": [0.0, -10.0, 0.0]}
+
+
+def object_free_dict(spec: SceneSpec, medium: MediumCoefficients, spp: int | None = None,
+                     lights: bool = True) -> dict:
+    """The scene dict of the tank without its object (:data:`DUMMY_OBJECT` instead); ``lights``
+    False drops the environment and the ceiling panel."""
+    from ..materials import load_material
+    d = scene_dict(spec, load_material(spec.object.material), medium, spp=spp)
+    if not lights:
+        d.pop("environment", None)
+        d.pop("ceiling", None)
+    d[OBJECT_ID] = dict(DUMMY_OBJECT)
+    return d
+
+
+def absorbing_water(d: dict, wavelength_nm=None, sigma_t_per_m=None) -> None:
+    """Make the scene dict's water absorb only (albedo 0), optionally with its own spectral
+    ``sigma_t_per_m`` on ``wavelength_nm`` (all zero: clear)."""
+    interior = d[WATER_ID]["interior"]
+    if sigma_t_per_m is not None:
+        sig = np.asarray(sigma_t_per_m, float)
+        interior["sigma_t"] = _regular(wavelength_nm, sig) if np.any(sig > 0) else _spectrum(0.0)
+    interior["albedo"] = _spectrum(0.0)
+    interior["phase"] = {"type": "isotropic"}
+
+
+def point_light_dict(position_m, intensity_w_per_sr: float) -> dict:
+    """An isotropic point light, spectrally flat radiant intensity [W/sr]."""
+    return {"type": "point", "position": [float(v) for v in position_m],
+            "intensity": {"type": "spectrum", "value": float(intensity_w_per_sr)}}
+
+
+def emitting_rectangle(z_m: float, half_size_m, radiance: float) -> dict:
+    """A flat emitter facing +z (the camera) at height z, half sizes (x, y, 1) [m]."""
+    import mitsuba as mi
+    return {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0.0, 0.0, z_m]).scale(list(half_size_m)),
+            "emitter": {"type": "area", "radiance": {"type": "spectrum", "value": float(radiance)}}}
+
+
+def orthographic_sensor(z_m: float, half_m: float, n_px: int, spp: int) -> dict:
+    """An orthographic camera at height z looking along -z over a (2 half)^2 square, n_px^2 pixels."""
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    return {"type": "orthographic", "near_clip": 1e-4, "far_clip": 10.0,
+            "to_world": T().look_at(origin=[0.0, 0.0, z_m], target=[0.0, 0.0, -1.0],
+                                    up=[0.0, 1.0, 0.0]) @ T().scale([half_m, half_m, 1.0]),
+            "film": {"type": "hdrfilm", "width": int(n_px), "height": int(n_px), "rfilter": {"type": "box"},
+                     "pixel_format": "rgb"},
+            "sampler": {"type": "independent", "sample_count": int(spp)}}
+
+
+def single_scatter_integrator(spec: SceneSpec, mode: str, backdrop_radiance=None) -> dict:
+    """``simscatter_single`` (exactly one scattering event, :mod:`.single`) inside the sensor's
+    spectral response; ``mode`` "rig" (the rig's lights, the backdrop from its table) or "point"."""
+    from . import single
+    _, half = backdrop_geometry(spec)
+    return sensor.integrator_dict(single.integrator_dict(mode, backdrop_radiance, half), *sensor.scene_response(spec))
+
+
+def load(d: dict):
+    """Load a scene dict built here (plugins registered first)."""
+    import mitsuba as mi
+    register_plugins()
     return mi.load_dict(d)

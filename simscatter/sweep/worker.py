@@ -3,21 +3,14 @@ then every dose, each sample written atomically (``write_sample``) before its re
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import time
 from pathlib import Path
 
+from ..simulate import set_threads
 from .plan import Job
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+from .state import file_sha256
 
 
 def digest_files(out: Path, paths) -> dict:
@@ -27,16 +20,6 @@ def digest_files(out: Path, paths) -> dict:
         p = Path(p)
         files += sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
     return {q.relative_to(out).as_posix(): file_sha256(q) for q in sorted(files)}
-
-
-def set_threads(threads: int | None) -> None:
-    """Dr.Jit's thread pool size in this process (None: leave Dr.Jit's default, all cores)."""
-    if threads:
-        from ..render import variant
-        variant.setup()
-        import drjit
-        if drjit.thread_count() != threads:
-            drjit.set_thread_count(int(threads))
 
 
 def _record(s, status: str, seconds: float, files=None, error: str = "") -> dict:
@@ -121,7 +104,8 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
                 add_separation(cap, spec, mat, job.view)
             written = write_sample(out, cap, exr=job.exr)
             if job.truth:  # the oracle's t, t_object and B: three more renders (descatter/truth.py)
-                from ..descatter.truth import compute_truth, write_truth
+                from ..descatter.truth import write_truth
+                from ..simulate.truth import compute_truth
                 maps = compute_truth(spec, mat, job.view, s.dose_ml, seed=s.seed, spp=cap.metadata["spp"],
                                      gain=cap.metadata["sensor"]["gain_per_radiance"])
                 written.append(write_truth(out, s.name, maps))
