@@ -544,5 +544,69 @@ def export(dataset_dir, target, out_dir) -> None:
     click.echo(f"run {t.repo}'s train.py from {out_dir}")
 
 
+# ----------------------------------------------------------------------------------------------
+# simscatter calibrate and table3 (issue 16): fit the twin to captures; the paper's Table III
+
+@main.command()
+@click.option("--real", "real_dir", required=True, help="captures in the MuS-Polar3D layout (MuS-Polar3D_Mat/*.mat)")
+@click.option("--scene", "scene_path", required=True, type=click.Path(), help="the scene whose unknowns to fit")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="fitted scene TOML to write")
+@click.option("--nodes", "n_nodes", type=int, default=9, show_default=True, help="surrogate dilution nodes")
+@click.option("--width", type=int, default=64, show_default=True, help="surrogate render width [px]")
+@click.option("--height", type=int, default=54, show_default=True, help="surrogate render height [px]")
+@click.option("--spp", type=int, default=16, show_default=True, help="surrogate samples per pixel")
+@click.option("--seed", type=int, default=0, show_default=True, help="surrogate render seed (in the output)")
+@click.option("--scale-range", type=float, default=3.0, show_default=True,
+              help="search concentration_scale within [scene / r, scene x r]")
+@bad_input_is_exit_2
+def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed, scale_range) -> None:
+    """Fit concentration_scale, the radiances and the exposure gain to captures; write a scene file."""
+    from . import calibrate as cal
+    from ._outdir import check_writable
+    from .config import load_scene
+
+    spec = load_scene(scene_path)
+    for n, v in (("--nodes", n_nodes), ("--width", width), ("--height", height), ("--spp", spp)):
+        _positive_int(n, v)
+    if not 0 <= seed < 2**31:
+        raise SpecError(f"--seed = {seed} must be in [0, 2^31)")
+    out = Path(out_path)
+    if out.is_dir():
+        raise SpecError(f"--out {out_path} is a folder; name the scene file to write (e.g. fitted.toml)")
+    cal.read_data(real_dir)  # bad input fails here, before any rendering
+    if not out.parent.exists():
+        raise SpecError(f"--out {out_path}: folder {out.parent} does not exist")
+    check_writable(out.parent)
+    f = cal.calibrate(spec, real_dir, scale_range=scale_range, n_nodes=n_nodes, width_px=width, height_px=height,
+                      spp=spp, seed=seed, log=lambda m: click.echo(m, err=True))
+    for line in cal.report_lines(f):
+        click.echo(line)
+    click.echo(f"wrote {cal.write_scene(f, scene_path, out, spec.name)}")
+
+
+@main.command()
+@click.option("--dataset", "dataset_dir", required=True, help="folder in the MuS-Polar3D layout (MuS-Polar3D_Mat/...)")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="report folder")
+@click.option("--method", "method_names", multiple=True,
+              help="descattering method (as for evaluate); repeatable; default: every built-in")
+@bad_input_is_exit_2
+def table3(dataset_dir, out_dir, method_names) -> None:
+    """The paper's Table III on a dataset: PSNR and SSIM over the frame, 10-60 ml, beside the paper's."""
+    from . import table3 as t3
+    from ._outdir import writing
+    from .descatter import evaluate as ev
+    from .descatter.methods import BUILTINS, load_method
+
+    ev.sample_paths(dataset_dir)
+    names = list(method_names) or list(BUILTINS)
+    if len(set(names)) != len(names):
+        raise SpecError("--method: each method once")
+    methods = [load_method(n) for n in names]
+    with writing(Path(out_dir)):
+        t = t3.table3(dataset_dir, methods, out_dir, log=click.echo)
+    click.echo(t3.markdown(t))
+    click.echo(f"wrote {Path(out_dir) / t3.MD_NAME} and {Path(out_dir) / t3.CSV_NAME}")
+
+
 if __name__ == "__main__":
     main()

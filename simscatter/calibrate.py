@@ -1,0 +1,596 @@
+"""``simscatter calibrate``: fit the twin's unpublished constants to captures in the MuS-Polar3D layout.
+
+What is fitted, and to what
+---------------------------
+The data (``MuS-Polar3D_Mat/<Object>_<view>_<k>.mat``: ``images``, ``CleanWater``, ``mask``) is
+reduced to statistics the twin predicts quickly:
+
+- per dose (k = 0 from ``CleanWater``, k >= 1 from ``images``), pooled over the object-views: the
+  mean Stokes vector (S0 = I0 + I90, S1 = I0 - I90, S2 = I45 - I135) of the object-free pixels (off
+  the mask dilated by ``BACKGROUND_MARGIN`` of the width), as its S0, DoP and AoP [deg];
+- per object-view: the clean object's brightness (mean S0 over the mask of ``CleanWater``);
+- per object-view and dose k >= 1: the turbid-to-clean ratio of the mean S0 over the mask.
+
+The unknowns: ``medium.concentration_scale``, ``lighting.radiance``, ``lighting.ceiling_radiance``
+and ``camera.exposure_gain``.
+
+The surrogate
+-------------
+A rendered capture is linear in each light's radiance and in the exposure gain (before clipping and
+noise), and the medium enters only through the stock's dilution q = concentration_scale x dose /
+(dose + water) (``optics.emulsion``: every per-stock quantity is multiplied by it). So the twin is
+rendered once per light (environment alone: radiance 1, no panel; panel alone: ceiling radiance 1, no
+environment) at a few dilution nodes 0 .. q_max per object-view, at a small size, noise off; the
+statistics' linear parts (mean Stokes over the background, mean S0 over the object) are tabulated
+and interpolated over q with a cubic spline, and combined as
+
+    mean Stokes = exposure_gain x (radiance x T_env(q) + ceiling_radiance x T_panel(q)).
+
+DoP, AoP and the ratio follow from the combined means. ``scipy.optimize.least_squares`` fits the
+identifiable parameters (log-parametrised); the uncertainties are the Jacobian's (J^T J)^-1 scaled by
+the reduced chi^2. Identifiability is read off the singular values of the Jacobian in all four
+parameters: the gain multiplies both radiances, so exposure_gain x radiance and exposure_gain x
+ceiling_radiance are all the data fixes (a null direction of the Jacobian); the gain is held at the
+scene's value and the radiances are reported for it.
+
+Not fitted (held at the scene's values, named in the output): the tank, the backdrop, the ceiling's
+height and size, the object's material. The built-in object whose name matches the data's object
+(``Sphere`` -> ``sphere``) is rendered; any other object is stood in for by the scene's object,
+which the report says (its object statistics are then a proxy).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import camera, polar
+from .config import SceneSpec, SpecError
+
+MAT_DIR = "MuS-Polar3D_Mat"
+_NAME = re.compile(r"^(?P<object>[^_]+)_(?P<view>[^_]+)_(?P<k>\d+)$")
+#: k = i is i x 10 ml in the real dataset (as simscatter.descatter.evaluate reads it without a sidecar)
+DOSE_STEP_ML = 10.0
+#: object-free pixels: off the mask dilated by this fraction of the image width
+BACKGROUND_MARGIN = 0.05
+#: the parameters, in the order of every vector below (dotted scene keys)
+PARAMS = ("medium.concentration_scale", "lighting.radiance", "lighting.ceiling_radiance", "camera.exposure_gain")
+#: residual scales: relative error of a brightness, absolute error of a DoP / a ratio, AoP [deg]
+SIGMA_LOG_S0 = 0.02
+SIGMA_DOP = 0.01
+SIGMA_RATIO = 0.01
+SIGMA_AOP_DEG = 2.0
+#: the AoP enters only where the background's DoP is at least this (below, the angle is noise)
+AOP_MIN_DOP = 0.03
+#: a singular value below this fraction of the largest: a non-identifiable direction
+NULL_RTOL = 1e-6
+
+
+# --------------------------------------------------------------------------- the data's statistics
+
+
+@dataclass
+class ViewStats:
+    """One object-view of the data (or of the surrogate at one dilution)."""
+    object: str
+    view: str
+    clean_object_s0: float                      # mean S0 over the mask, clean water
+    clean_bg_stokes: np.ndarray                 # (3,) mean S0, S1, S2 off the object, clean water
+    bg_stokes: dict = field(default_factory=dict)   # k -> (3,) mean Stokes off the object
+    ratio: dict = field(default_factory=dict)       # k -> turbid / clean mean S0 on the object
+    n_bg_px: int = 0
+    n_obj_px: int = 0
+
+
+@dataclass
+class DataStats:
+    folder: str
+    views: list                                 # ViewStats
+    doses_ml: dict                              # k -> dose [ml]
+    files: list                                 # names read
+    saturated_fraction: float                   # of all pixel values read, at 1.0
+
+    @property
+    def ks(self) -> list:
+        return sorted(self.doses_ml)
+
+
+def background_mask(mask: np.ndarray, margin: float = BACKGROUND_MARGIN) -> np.ndarray:
+    """Pixels off the object: not within ``margin`` x width of the mask (a square dilation)."""
+    from scipy import ndimage
+    m = np.asarray(mask, bool)
+    r = max(1, int(round(margin * m.shape[1])))
+    grown = ndimage.binary_dilation(m, structure=np.ones((2 * r + 1, 2 * r + 1), bool)) if m.any() else m
+    return ~grown
+
+
+def mean_stokes(images: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """(3,) mean S0, S1, S2 of four angle images (H, W, 4) over a boolean region."""
+    return polar.stokes_from_images(np.asarray(images, np.float64)[region]).mean(axis=0)
+
+
+def dop_aop_deg(s: np.ndarray) -> tuple[float, float]:
+    """DoP and AoP [deg, 0-180, counter-clockwise from image right] of a mean Stokes vector."""
+    s = np.asarray(s, float)
+    return float(np.hypot(s[1], s[2]) / s[0]) if s[0] > 0 else 0.0, float(np.degrees(np.mod(0.5 * np.arctan2(s[2], s[1]), np.pi)))
+
+
+def _read_mat(path: Path) -> dict:
+    import scipy.io
+    try:
+        mat = scipy.io.loadmat(path)
+    except Exception as exc:  # noqa: BLE001 - any failure to parse is bad input
+        raise SpecError(f"{path}: not a readable .mat file ({type(exc).__name__}: {exc})") from None
+    for key in ("images", "CleanWater", "mask"):
+        if key not in mat:
+            raise SpecError(f"{path}: missing key '{key}' (a MuS-Polar3D capture has images, CleanWater, mask)")
+    images = np.asarray(mat["images"], np.float64)
+    clean = np.asarray(mat["CleanWater"], np.float64)
+    mask = np.asarray(mat["mask"]).astype(bool)
+    if images.ndim != 3 or images.shape[2] != 4 or clean.shape != images.shape or mask.shape != images.shape[:2]:
+        raise SpecError(f"{path}: images {images.shape}, CleanWater {clean.shape} and mask {mask.shape} must be "
+                        "(H, W, 4), (H, W, 4) and (H, W)")
+    for key, arr in (("images", images), ("CleanWater", clean)):
+        if not np.isfinite(arr).all():
+            raise SpecError(f"{path}: non-finite values (NaN/Inf) in '{key}'")
+    if not mask.any():
+        raise SpecError(f"{path}: the mask is empty (no object pixel)")
+    if not background_mask(mask).any():
+        raise SpecError(f"{path}: no object-free pixel off the mask")
+    return {"images": images, "clean": clean, "mask": mask}
+
+
+def _dose_ml(path: Path, k: int) -> float:
+    """The sidecar's dose when there is one (a simscatter dataset), else k x 10 ml (the real one)."""
+    side = path.with_suffix(".json")
+    if side.is_file():
+        try:
+            d = json.loads(side.read_text()).get("dose_ml")
+        except (ValueError, OSError, AttributeError):
+            d = None
+        if isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d) and d >= 0:
+            return float(d)
+    return k * DOSE_STEP_ML
+
+
+def read_data(folder: str | Path) -> DataStats:
+    """The statistics of every capture in ``folder``/MuS-Polar3D_Mat (raises SpecError on bad input)."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise SpecError(f"--real {folder}: no such folder")
+    d = root / MAT_DIR
+    if not d.is_dir():
+        raise SpecError(f"--real {folder}: no {MAT_DIR}/ folder (expected the MuS-Polar3D layout)")
+    paths = [p for p in sorted(d.glob("*.mat")) if _NAME.match(p.stem)]
+    if not paths:
+        raise SpecError(f"--real {folder}: no captures <Object>_<view>_<k>.mat in {MAT_DIR}/")
+    views: dict = {}
+    doses: dict = {}
+    n_sat = n_val = 0
+    for p in paths:
+        m = _NAME.match(p.stem)
+        k = int(m["k"])
+        a = _read_mat(p)
+        key = (m["object"], m["view"])
+        bg = background_mask(a["mask"])
+        dose = _dose_ml(p, k)
+        if k in doses and abs(doses[k] - dose) > 1e-9:
+            raise SpecError(f"{p}: dose index {k} is {dose:g} ml here but {doses[k]:g} ml in another capture")
+        doses[k] = dose
+        if key not in views:
+            views[key] = ViewStats(object=m["object"], view=m["view"],
+                                   clean_object_s0=float(mean_stokes(a["clean"], a["mask"])[0]),
+                                   clean_bg_stokes=mean_stokes(a["clean"], bg),
+                                   n_bg_px=int(bg.sum()), n_obj_px=int(a["mask"].sum()))
+            doses.setdefault(0, 0.0)
+        v = views[key]
+        if k >= 1:
+            v.bg_stokes[k] = mean_stokes(a["images"], bg)
+            obj = mean_stokes(a["images"], a["mask"])[0]
+            v.ratio[k] = float(obj / v.clean_object_s0) if v.clean_object_s0 > 0 else 0.0
+        n_sat += int((a["images"] >= 1.0).sum())
+        n_val += a["images"].size
+    for v in views.values():
+        if v.clean_object_s0 <= 0:
+            raise SpecError(f"--real {folder}: the clean object {v.object}_{v.view} is black (mean S0 = 0)")
+    return DataStats(folder=str(root), views=[views[k] for k in sorted(views)], doses_ml=doses,
+                     files=[p.stem for p in paths], saturated_fraction=n_sat / max(n_val, 1))
+
+
+def pooled(stats: DataStats) -> dict:
+    """k -> (3,) background mean Stokes pooled over the object-views holding that dose."""
+    out = {}
+    for k in stats.ks:
+        vs = [v.clean_bg_stokes if k == 0 else v.bg_stokes[k] for v in stats.views if k == 0 or k in v.bg_stokes]
+        if vs:
+            out[k] = np.mean(vs, axis=0)
+    return out
+
+
+# --------------------------------------------------------------------------- the surrogate
+
+
+@dataclass
+class Table:
+    """Per object-view and light: the linear statistics at the dilution nodes (noise off, gain 1)."""
+    q_nodes: np.ndarray                         # (n,) stock dilution [-]
+    bg: dict                                    # (object, view) -> {light: (n, 3) mean Stokes off the object}
+    obj: dict                                   # (object, view) -> {light: (n,) mean S0 on the object}
+    shapes: dict                                # (object, view) -> the shape rendered
+    width_px: int
+    height_px: int
+    spp: int
+    seed: int
+    seconds: float = 0.0
+    splines: dict = field(default_factory=dict)
+
+    def at(self, key, light: str, q: float) -> tuple[np.ndarray, float]:
+        from scipy.interpolate import CubicSpline
+        sk = (key, light)
+        if sk not in self.splines:
+            self.splines[sk] = (CubicSpline(self.q_nodes, self.bg[key][light], axis=0),
+                                CubicSpline(self.q_nodes, self.obj[key][light]))
+        b, o = self.splines[sk]
+        return np.asarray(b(q), float), float(o(q))
+
+
+LIGHTS = ("env", "panel")
+
+
+def _light_overrides(light: str) -> dict:
+    return {"lighting.radiance": 1.0 if light == "env" else 0.0,
+            "lighting.ceiling_radiance": 1.0 if light == "panel" else 0.0}
+
+
+def shape_for(spec: SceneSpec, object_name: str) -> str:
+    """The built-in shape named like the data's object (``Sphere`` -> ``sphere``), else the scene's."""
+    from .shapes import BUILTIN_SHAPES
+    low = object_name.lower()
+    return low if low in BUILTIN_SHAPES else spec.object.shape
+
+
+def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9, width_px: int = 64,
+                height_px: int = 54, spp: int = 16, seed: int = 0, log=print) -> Table:
+    """Render the surrogate: for each (object, view) and light, ``n_nodes`` dilutions 0 .. ``q_max``.
+    Every render uses the same ``seed`` (correlated sampling: the tabulated curves are smooth in q)."""
+    import time
+
+    from .capture import capture
+    from .materials import load_material
+
+    if n_nodes < 4:
+        raise SpecError(f"--nodes = {n_nodes} must be >= 4 (cubic interpolation over the dilution)")
+    t0 = time.perf_counter()
+    water = spec.water_volume_ml
+    d_ref = 60.0  # the dose every node is rendered at; its concentration scale sets q
+    q_nodes = np.linspace(0.0, q_max, n_nodes)
+    base = spec.with_overrides({"render.width_px": width_px, "render.height_px": height_px, "render.spp": spp,
+                                "camera.noise": "off", "camera.exposure": "fixed", "camera.exposure_gain": 1.0,
+                                "camera.mosaic": "off", "medium.turbidity_curve": "model"})
+    mat = load_material(base.object.material)
+    bg, obj, shapes = {}, {}, {}
+    eff_spp = spp
+    for (o, v) in views:
+        shape = shape_for(spec, o)
+        shapes[(o, v)] = shape
+        bg[(o, v)], obj[(o, v)] = {}, {}
+        for light in LIGHTS:
+            s_l = base.with_overrides({"object.shape": shape, **_light_overrides(light)})
+            ref = None
+            rows_b, rows_o = [], []
+            for q in q_nodes:
+                if q == 0.0:
+                    cap, _ = capture(s_l, mat, v, 0.0, k=0, seed=seed, clean_reference=False)
+                    ref = cap
+                else:
+                    s_q = s_l.with_overrides({"medium.concentration_scale": float(q * (d_ref + water) / d_ref)})
+                    cap, _ = capture(s_q, mat, v, d_ref, k=1, seed=seed, reference=ref)
+                eff_spp = int(cap.metadata["spp"])  # the sampler's (stratified rounds to a square)
+                mask = cap.ground_truth.mask
+                imgs = camera.analyzer_images(cap.stokes.astype(np.float64), spec.camera.extinction_ratio)
+                rows_b.append(mean_stokes(imgs, background_mask(mask)))
+                rows_o.append(float(mean_stokes(imgs, mask)[0]))
+            bg[(o, v)][light] = np.array(rows_b)
+            obj[(o, v)][light] = np.array(rows_o)
+            log(f"surrogate: {o}_{v} ({shape}), {light}: {n_nodes} dilutions rendered "
+                f"({time.perf_counter() - t0:.0f} s so far)")
+    return Table(q_nodes=q_nodes, bg=bg, obj=obj, shapes=shapes, width_px=width_px, height_px=height_px,
+                 spp=eff_spp, seed=seed, seconds=time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------- model and residuals
+
+
+def dilution(scale: float, dose_ml: float, water_ml: float) -> float:
+    """The stock's dilution q = scale x dose / (dose + water) (optics.emulsion)."""
+    return scale * dose_ml / (dose_ml + water_ml)
+
+
+@dataclass
+class Prediction:
+    bg: dict                                    # k -> (3,) pooled background mean Stokes
+    clean_obj: dict                             # (object, view) -> mean S0
+    ratio: dict                                 # ((object, view), k) -> turbid / clean on the object
+
+
+def predict(table: Table, stats: DataStats, p: np.ndarray, water_ml: float) -> Prediction:
+    """The data's statistics for parameters ``p`` (PARAMS order, linear values)."""
+    scale, r_env, r_panel, gain = (float(x) for x in p)
+    light_w = {"env": gain * r_env, "panel": gain * r_panel}
+    bg_sum: dict = {}
+    clean_obj, ratio = {}, {}
+    for v in stats.views:
+        key = (v.object, v.view)
+        ks = [0] + sorted(v.bg_stokes)
+        for k in ks:
+            q = dilution(scale, stats.doses_ml[k], water_ml)
+            b = np.zeros(3)
+            o = 0.0
+            for light, w in light_w.items():
+                bl, ol = table.at(key, light, q)
+                b += w * bl
+                o += w * ol
+            bg_sum.setdefault(k, []).append(b)
+            if k == 0:
+                clean_obj[key] = o
+            else:
+                ratio[(key, k)] = o / clean_obj[key] if clean_obj[key] > 0 else 0.0
+    return Prediction(bg={k: np.mean(v, axis=0) for k, v in bg_sum.items()}, clean_obj=clean_obj, ratio=ratio)
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 90.0) % 180.0 - 90.0
+
+
+@dataclass
+class Residual:
+    what: str           # e.g. "background S0, 20 ml"
+    observed: float
+    predicted: float
+    weighted: float     # (pred - obs) / sigma, in the fit's units
+
+
+def residuals(pred: Prediction, stats: DataStats, obs_bg: dict) -> list:
+    out = []
+    for k, s in sorted(obs_bg.items()):
+        d = stats.doses_ml[k]
+        ps = pred.bg[k]
+        out.append(Residual(f"background S0, {d:g} ml", float(s[0]), float(ps[0]),
+                            math.log(max(ps[0], 1e-12) / max(s[0], 1e-12)) / SIGMA_LOG_S0))
+        dop_o, aop_o = dop_aop_deg(s)
+        dop_p, aop_p = dop_aop_deg(ps)
+        out.append(Residual(f"background DoP, {d:g} ml", dop_o, dop_p, (dop_p - dop_o) / SIGMA_DOP))
+        if dop_o >= AOP_MIN_DOP:
+            out.append(Residual(f"background AoP [deg], {d:g} ml", aop_o, aop_p, _wrap_deg(aop_p - aop_o) / SIGMA_AOP_DEG))
+    for v in stats.views:
+        key = (v.object, v.view)
+        po = pred.clean_obj[key]
+        out.append(Residual(f"clean object S0, {v.object}_{v.view}", v.clean_object_s0, po,
+                            math.log(max(po, 1e-12) / v.clean_object_s0) / SIGMA_LOG_S0))
+        for k in sorted(v.ratio):
+            pr = pred.ratio[(key, k)]
+            out.append(Residual(f"turbid/clean on the object, {v.object}_{v.view}, {stats.doses_ml[k]:g} ml",
+                                v.ratio[k], pr, (pr - v.ratio[k]) / SIGMA_RATIO))
+    return out
+
+
+# --------------------------------------------------------------------------- the fit
+
+
+@dataclass
+class Fit:
+    values: dict                    # PARAMS -> fitted (or held) value
+    start: dict                     # PARAMS -> the scene's value
+    sigma_rel: dict                 # PARAMS -> 1-sigma relative uncertainty (None: held)
+    fitted: tuple                   # the parameters the optimizer moved
+    held: dict                      # parameter -> why it was held
+    null_directions: list           # (singular value / largest, {param: component}) of the 4-parameter Jacobian
+    singular_values: list
+    residuals: list                 # Residual at the solution
+    chi2_reduced: float
+    rms_weighted: float
+    table: Table
+    stats: DataStats
+    optimizer: str
+    scale_bounds: tuple
+    water_ml: float
+
+
+def _start(spec: SceneSpec) -> np.ndarray:
+    return np.array([spec.medium.concentration_scale, spec.lighting.radiance, spec.lighting.ceiling_radiance,
+                     spec.camera.exposure_gain], float)
+
+
+def _vector(table, stats, obs_bg, p, water):
+    return np.array([r.weighted for r in residuals(predict(table, stats, p, water), stats, obs_bg)])
+
+
+def _jacobian_log(table, stats, obs_bg, p, water, h=1e-4) -> np.ndarray:
+    """d residual / d log p_i for all four parameters (central differences)."""
+    cols = []
+    for i in range(len(p)):
+        up, dn = p.copy(), p.copy()
+        up[i] *= math.exp(h)
+        dn[i] *= math.exp(-h)
+        cols.append((_vector(table, stats, obs_bg, up, water) - _vector(table, stats, obs_bg, dn, water)) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) -> Fit:
+    """Least squares over log(concentration_scale), log(radiance), log(ceiling_radiance); the exposure
+    gain held (degenerate with the radiances), the Jacobian's null directions reported."""
+    from scipy.optimize import least_squares
+
+    water = spec.water_volume_ml
+    obs_bg = pooled(stats)
+    p0 = _start(spec)
+    held = {"camera.exposure_gain": "degenerate with the radiances: the images depend only on exposure_gain x "
+                                    "radiance and exposure_gain x ceiling_radiance (held at the scene's value)"}
+    free = [0, 1, 2]
+    has_turbid = any(v.ratio for v in stats.views)
+    if not has_turbid:
+        held["medium.concentration_scale"] = "no capture with k >= 1 in the data: the emulsion is not seen"
+        free = [1, 2]
+    if p0[2] <= 0:
+        held["lighting.ceiling_radiance"] = "the scene has no ceiling panel (ceiling_radiance = 0)"
+        free = [i for i in free if i != 2]
+    if p0[1] <= 0:
+        held["lighting.radiance"] = "the scene has no environment light (radiance = 0)"
+        free = [i for i in free if i != 1]
+    lo = np.full(len(free), math.log(1e-6))
+    hi = np.full(len(free), math.log(1e6))
+    if 0 in free:
+        lo[0], hi[0] = math.log(scale_bounds[0]), math.log(scale_bounds[1])
+
+    def full(x):
+        p = p0.copy()
+        p[free] = np.exp(x)
+        return p
+
+    x0 = np.clip(np.log(p0[free]), lo + 1e-9, hi - 1e-9)
+    res = least_squares(lambda x: _vector(table, stats, obs_bg, full(x), water), x0, bounds=(lo, hi),
+                        x_scale=1.0, diff_step=1e-4, method="trf")
+    p = full(res.x)
+    r = res.fun
+    dof = max(len(r) - len(free), 1)
+    chi2 = float(r @ r / dof)
+    J = res.jac
+    sig = {k: None for k in PARAMS}
+    try:
+        cov = np.linalg.inv(J.T @ J) * max(chi2, 1e-12)
+        for j, i in enumerate(free):
+            sig[PARAMS[i]] = float(math.sqrt(max(cov[j, j], 0.0)))  # sigma of log p = relative sigma
+    except np.linalg.LinAlgError:
+        pass
+    J4 = _jacobian_log(table, stats, obs_bg, p, water)
+    _, sv, vt = np.linalg.svd(J4, full_matrices=False)
+    nulls = []
+    for s, vec in zip(sv, vt):
+        if s <= NULL_RTOL * sv[0]:
+            vec = vec / vec[np.argmax(np.abs(vec))]
+            nulls.append((float(s / sv[0]), {PARAMS[i]: float(c) for i, c in enumerate(vec) if abs(c) > 1e-6}))
+    resid = residuals(predict(table, stats, p, water), stats, obs_bg)
+    return Fit(values=dict(zip(PARAMS, p.tolist())), start=dict(zip(PARAMS, p0.tolist())), sigma_rel=sig,
+               fitted=tuple(PARAMS[i] for i in free), held=held, null_directions=nulls,
+               singular_values=(sv / sv[0]).tolist(), residuals=resid, chi2_reduced=chi2,
+               rms_weighted=float(np.sqrt(np.mean(r ** 2))), table=table, stats=stats,
+               optimizer=f"scipy.optimize.least_squares (trf), {res.nfev} evaluations, status {res.status}: "
+                         f"{res.message}", scale_bounds=tuple(scale_bounds), water_ml=water)
+
+
+def calibrate(spec: SceneSpec, folder, *, scale_range: float = 3.0, n_nodes: int = 9, width_px: int = 64,
+              height_px: int = 54, spp: int = 16, seed: int = 0, log=print) -> Fit:
+    """Read the data, render the surrogate, fit. ``scale_range``: the concentration scale is searched
+    in [scene / range, scene x range] (the surrogate's dilution nodes cover it)."""
+    if not (math.isfinite(scale_range) and scale_range > 1.0):
+        raise SpecError(f"--scale-range = {scale_range} must be a number > 1")
+    stats = read_data(folder)
+    log(f"calibrate: {len(stats.files)} captures, {len(stats.views)} object-views, doses "
+        f"{', '.join(f'{stats.doses_ml[k]:g}' for k in stats.ks)} ml")
+    s0 = spec.medium.concentration_scale
+    bounds = (s0 / scale_range, s0 * scale_range)
+    water = spec.water_volume_ml
+    q_max = dilution(bounds[1], max(stats.doses_ml.values()), water) if max(stats.doses_ml.values()) > 0 else 0.0
+    if q_max <= 0:
+        q_max = dilution(s0, 60.0, water)  # clean water only: one nominal range, never used by the data
+    table = build_table(spec, [(v.object, v.view) for v in stats.views], q_max, n_nodes=n_nodes,
+                        width_px=width_px, height_px=height_px, spp=spp, seed=seed, log=log)
+    return fit(spec, stats, table, bounds)
+
+
+# --------------------------------------------------------------------------- output
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def report_lines(f: Fit) -> list:
+    s = f.stats
+    t = f.table
+    lines = [f"data: {s.folder}: {len(s.files)} captures, {len(s.views)} object-views, doses "
+             f"{', '.join(f'{s.doses_ml[k]:g}' for k in s.ks)} ml; {s.saturated_fraction:.2%} of the values saturated",
+             f"surrogate: {len(t.q_nodes)} dilution nodes 0..{t.q_nodes[-1]:.4g} x 2 lights per object-view, "
+             f"{t.width_px}x{t.height_px} px, {t.spp} spp, seed {t.seed}, noise off, {t.seconds:.0f} s; "
+             "rendered objects: " + ", ".join(f"{o}_{v} -> {sh}" for (o, v), sh in sorted(t.shapes.items())),
+             f"fit: {f.optimizer}; concentration_scale searched in [{f.scale_bounds[0]:.4g}, {f.scale_bounds[1]:.4g}]",
+             f"reduced chi^2 {f.chi2_reduced:.3g}, rms weighted residual {f.rms_weighted:.3g} (sigmas: "
+             f"{SIGMA_LOG_S0:g} relative on brightness, {SIGMA_DOP:g} on DoP, {SIGMA_RATIO:g} on the ratio, "
+             f"{SIGMA_AOP_DEG:g} deg on AoP)", "",
+             f"{'parameter':28s} {'scene':>10s} {'fitted':>10s} {'1-sigma':>9s}  status"]
+    for k in PARAMS:
+        sg = f.sigma_rel[k]
+        status = "fitted" if k in f.fitted else f"held: {f.held.get(k, '')}"
+        lines.append(f"{k:28s} {_fmt(f.start[k]):>10s} {_fmt(f.values[k]):>10s} "
+                     f"{(f'{100 * sg:.2f}%' if sg is not None else '-'):>9s}  {status}")
+    g = f.values["camera.exposure_gain"]
+    lines += ["", f"identified combinations: exposure_gain x radiance = {_fmt(g * f.values['lighting.radiance'])}, "
+                  f"exposure_gain x ceiling_radiance = {_fmt(g * f.values['lighting.ceiling_radiance'])}",
+              "Jacobian singular values (relative, 4 parameters in log): "
+              + ", ".join(f"{x:.3g}" for x in f.singular_values)]
+    for sv, vec in f.null_directions:
+        lines.append(f"not identifiable (singular value {sv:.2g}): d log p along "
+                     + " ".join(f"{c:+.3f} {k}" for k, c in vec.items()))
+    lines += ["", f"{'statistic':58s} {'observed':>10s} {'twin':>10s} {'resid/sigma':>11s}"]
+    for r in f.residuals:
+        lines.append(f"{r.what:58s} {r.observed:>10.5g} {r.predicted:>10.5g} {r.weighted:>11.3f}")
+    return lines
+
+
+def scene_text(f: Fit, scene_path: str | Path, out_path: str | Path, base_name: str) -> str:
+    """The fitted scene: ``base`` = the input scene, then each unknown with where its value came from."""
+    out_dir = Path(out_path).resolve().parent
+    sp = Path(scene_path).resolve()
+    try:
+        base = os.path.relpath(sp, out_dir)
+    except ValueError:
+        base = str(sp)
+    v = f.values
+
+    def why(key):
+        if key in f.fitted:
+            return (f"fitted by `simscatter calibrate` to {f.stats.folder} (1-sigma {100 * f.sigma_rel[key]:.2f}% "
+                    f"from the Jacobian; the scene had {_fmt(f.start[key])})")
+        return f"held at the scene's value: {f.held[key]}"
+    lines = ["# Written by `simscatter calibrate`: the scene below (base) with its unknowns fitted to captures.",
+             "# Keys not listed here are the base scene's, unchanged (tank, backdrop, ceiling geometry, object).",
+             "# " + f"surrogate seed {f.table.seed}; fit summary:"]
+    lines += ["#   " + ln if ln else "#" for ln in report_lines(f)]
+    lines += ["", f"base = {json.dumps(base)}", f"name = {json.dumps(base_name + '_fitted')}", "",
+              "[medium]",
+              f"concentration_scale = {_fmt(v['medium.concentration_scale'])}  # {why('medium.concentration_scale')}",
+              'turbidity_curve = "model"  # the fit sets concentration_scale directly', "",
+              "[lighting]",
+              f"radiance = {_fmt(v['lighting.radiance'])}  # {why('lighting.radiance')}; only exposure_gain x "
+              f"radiance = {_fmt(v['camera.exposure_gain'] * v['lighting.radiance'])} is fixed by the data",
+              f"ceiling_radiance = {_fmt(v['lighting.ceiling_radiance'])}  # {why('lighting.ceiling_radiance')}; "
+              f"only exposure_gain x ceiling_radiance = {_fmt(v['camera.exposure_gain'] * v['lighting.ceiling_radiance'])} "
+              "is fixed by the data", "",
+              "[camera]",
+              f"exposure_gain = {_fmt(v['camera.exposure_gain'])}  # {why('camera.exposure_gain')}",
+              'exposure = "fixed"  # the fit assumes one gain for every capture', ""]
+    return "\n".join(lines)
+
+
+def write_scene(f: Fit, scene_path, out_path, base_name: str) -> Path:
+    """Write the fitted scene atomically and check it loads as a scene."""
+    from ._atomic import atomic_path
+    from .config import load_scene
+    text = scene_text(f, scene_path, out_path, base_name)
+    out = Path(out_path)
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(text)
+        # the temporary sits beside the target: its base path resolves the same way
+        check = load_scene(tmp)
+        for key in ("medium.concentration_scale", "lighting.radiance", "lighting.ceiling_radiance",
+                    "camera.exposure_gain"):
+            sec, leaf = key.split(".")
+            got = getattr(getattr(check, sec), leaf)
+            if not math.isclose(got, float(_fmt(f.values[key])), rel_tol=1e-9):
+                raise RuntimeError(f"the written scene reads {key} = {got}, not {f.values[key]}")
+    return out

@@ -1,0 +1,134 @@
+"""simscatter calibrate: recovery of hidden rig constants from synthetic "real" captures, bad input."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from simscatter import calibrate as cal
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "scenes" / "mus_polar3d.toml"
+EXE = [sys.executable, "-m", "simscatter.cli", "calibrate"]
+
+#: the hidden rig: every unknown 13-30 % off the scene's (0.04, 0.3, 5.0, 1.5)
+HIDDEN = {"medium.concentration_scale": 0.052, "lighting.radiance": 0.36, "lighting.ceiling_radiance": 4.1,
+          "camera.exposure_gain": 1.3}
+DOSES_ML = (0.0, 20.0, 40.0, 60.0)
+W, H = 40, 34
+DATA_SPP = 144       # the "real" captures: Monte Carlo noise 1/sqrt(spp) is what limits the recovery
+DATA_SEED = 7        # not the surrogate's seed (0): the data's noise is its own
+TOL = 0.05
+
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory):
+    """A sphere, front view, 0-60 ml, rendered with the hidden constants and sensor noise on, written in
+    the MuS-Polar3D layout without sidecars (which would hold the hidden scene), as a real capture."""
+    from simscatter.capture import capture
+    from simscatter.config import load_scene
+    from simscatter.materials import load_material
+    from simscatter.writers.mus_polar3d import write_sample
+
+    out = tmp_path_factory.mktemp("real")
+    spec = load_scene(SCENE).with_overrides({"render.width_px": W, "render.height_px": H, "render.spp": DATA_SPP,
+                                             "object.shape": "sphere", "camera.noise": "sensor", **HIDDEN})
+    assert spec.camera.noise == "sensor"
+    mat = load_material(spec.object.material)
+    ref = None
+    for d in DOSES_ML:
+        k = int(round(d / cal.DOSE_STEP_ML))  # real names: k = dose / 10 ml
+        if d == 0:
+            cap, _ = capture(spec, mat, "front", 0.0, k=0, seed=DATA_SEED, clean_reference=False)
+            ref = cap
+        else:
+            cap, _ = capture(spec, mat, "front", d, k=k, seed=DATA_SEED, reference=ref)
+        write_sample(out, cap)
+    for p in (out / cal.MAT_DIR).glob("*.json"):
+        p.unlink()
+    return out
+
+
+def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path):
+    fitted = tmp_path / "fitted.toml"
+    r = subprocess.run(EXE + ["--real", str(real), "--scene", str(SCENE), "--out", str(fitted), "--nodes", "6",
+                              "--width", str(W), "--height", str(H), "--spp", "64", "--scale-range", "2"],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = tomllib.loads(fitted.read_text())
+    scale = doc["medium"]["concentration_scale"]
+    gain = doc["camera"]["exposure_gain"]
+    g_env = gain * doc["lighting"]["radiance"]
+    g_panel = gain * doc["lighting"]["ceiling_radiance"]
+    true = {"concentration_scale": HIDDEN["medium.concentration_scale"],
+            "exposure_gain x radiance": HIDDEN["camera.exposure_gain"] * HIDDEN["lighting.radiance"],
+            "exposure_gain x ceiling_radiance": HIDDEN["camera.exposure_gain"] * HIDDEN["lighting.ceiling_radiance"]}
+    got = {"concentration_scale": scale, "exposure_gain x radiance": g_env, "exposure_gain x ceiling_radiance": g_panel}
+    errs = {k: got[k] / true[k] - 1 for k in true}
+    print("recovery (true, fitted, relative error):", {k: (true[k], got[k], round(errs[k], 4)) for k in true})
+    for k, e in errs.items():
+        assert abs(e) <= TOL, f"{k}: fitted {got[k]:.5g}, true {true[k]:.5g} ({100 * e:+.1f}%)"
+    # the scene's start was far enough away that recovering it is not the start itself
+    assert abs(0.04 / true["concentration_scale"] - 1) > 3 * TOL
+    assert abs(1.5 * 5.0 / true["exposure_gain x ceiling_radiance"] - 1) > 3 * TOL
+    # the gain alone is reported as not identifiable, held at the scene's value
+    assert gain == 1.5
+    assert "not identifiable" in r.stdout and "camera.exposure_gain" in r.stdout
+    # where each value came from, and the file is a scene that loads with the fitted values
+    text = fitted.read_text()
+    assert "concentration_scale = " in text and "# fitted by `simscatter calibrate`" in text
+    assert "held at the scene's value" in text and "surrogate seed 0" in text
+    from simscatter.config import load_scene
+    spec = load_scene(fitted)
+    assert spec.medium.concentration_scale == pytest.approx(scale)
+    assert spec.tank == load_scene(SCENE).tank  # the rest is the base scene's
+    assert all(np.isfinite([scale, g_env, g_panel]))
+    assert "nan" not in text.lower().replace("name", "")
+
+
+def test_data_statistics_follow_the_dose(real):
+    """What the fit sees: the background brightens with the dose, the object's light is veiled."""
+    st = cal.read_data(real)
+    assert st.ks == [0, 2, 4, 6] and st.doses_ml[6] == 60.0
+    bg = cal.pooled(st)
+    s0 = [bg[k][0] for k in st.ks]
+    assert all(a < b for a, b in zip(s0, s0[1:]))
+    dop = [cal.dop_aop_deg(bg[k])[0] for k in st.ks]
+    assert max(dop) > 0.05  # the panel above polarizes the veiling light
+
+
+def _run(args, cwd):
+    return subprocess.run(EXE + args, capture_output=True, text=True, cwd=cwd)
+
+
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, real):
+    out = tmp_path / "fitted.toml"
+    base = ["--scene", str(SCENE), "--out", str(out)]
+    cases = {}
+    cases["missing folder"] = (["--real", str(tmp_path / "nope")] + base, "no such folder")
+    (tmp_path / "empty" / cal.MAT_DIR).mkdir(parents=True)
+    (tmp_path / "empty" / cal.MAT_DIR / "notes.txt").write_text("x")
+    cases["no .mat"] = (["--real", str(tmp_path / "empty")] + base, "no captures")
+    (tmp_path / "flat").mkdir()
+    cases["not the layout"] = (["--real", str(tmp_path / "flat")] + base, "MuS-Polar3D_Mat")
+    bad = tmp_path / "bad" / cal.MAT_DIR
+    bad.mkdir(parents=True)
+    (bad / "Ball_front_1.mat").write_bytes(b"MATLAB 5.0 MAT-file, truncated garbage")
+    cases["unreadable .mat"] = (["--real", str(tmp_path / "bad")] + base, "not a readable .mat")
+    nokey = tmp_path / "nokey" / cal.MAT_DIR
+    nokey.mkdir(parents=True)
+    scipy.io.savemat(nokey / "Ball_front_1.mat", {"images": np.zeros((12, 12, 4), np.float32)})
+    cases["missing key"] = (["--real", str(tmp_path / "nokey")] + base, "missing key 'CleanWater'")
+    cases["out is a folder"] = (["--real", str(real), "--scene", str(SCENE), "--out", str(tmp_path)], "--out")
+    for what, (args, msg) in cases.items():
+        r = _run(args, tmp_path)
+        assert r.returncode == 2, (what, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("simscatter: error:") and msg in lines[0], (what, r.stderr)
+        assert not out.exists(), what
+        assert not list(tmp_path.glob(".tmp-*")), what
