@@ -69,6 +69,8 @@ SIGMA_AOP_DEG = 2.0
 AOP_MIN_DOP = 0.03
 #: a singular value below this fraction of the largest: a non-identifiable direction
 NULL_RTOL = 1e-6
+#: a fitted parameter whose relative 1-sigma exceeds this is reported as poorly constrained
+WEAK_REL = 0.2
 
 
 # --------------------------------------------------------------------------- the data's statistics
@@ -366,7 +368,7 @@ def residuals(pred: Prediction, stats: DataStats, obs_bg: dict) -> list:
         dop_p, aop_p = dop_aop_deg(ps)
         out.append(Residual(f"background DoP, {d:g} ml", dop_o, dop_p, (dop_p - dop_o) / SIGMA_DOP))
         if dop_o >= AOP_MIN_DOP:
-            out.append(Residual(f"background AoP [deg], {d:g} ml", aop_o, aop_p, _wrap_deg(aop_p - aop_o) / SIGMA_AOP_DEG))
+            out.append(Residual(f"background AoP [deg, mod 180], {d:g} ml", aop_o, aop_p, _wrap_deg(aop_p - aop_o) / SIGMA_AOP_DEG))
     for v in stats.views:
         key = (v.object, v.view)
         po = pred.clean_obj[key]
@@ -430,7 +432,7 @@ def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) ->
     obs_bg = pooled(stats)
     p0 = _start(spec)
     held = {"camera.exposure_gain": "degenerate with the radiances: the images depend only on exposure_gain x "
-                                    "radiance and exposure_gain x ceiling_radiance (held at the scene's value)"}
+                                    "radiance and exposure_gain x ceiling_radiance"}
     free = [0, 1, 2]
     has_turbid = any(v.ratio for v in stats.views)
     if not has_turbid:
@@ -516,7 +518,7 @@ def report_lines(f: Fit) -> list:
     lines = [f"data: {s.folder}: {len(s.files)} captures, {len(s.views)} object-views, doses "
              f"{', '.join(f'{s.doses_ml[k]:g}' for k in s.ks)} ml; {s.saturated_fraction:.2%} of the values saturated",
              f"surrogate: {len(t.q_nodes)} dilution nodes 0..{t.q_nodes[-1]:.4g} x 2 lights per object-view, "
-             f"{t.width_px}x{t.height_px} px, {t.spp} spp, seed {t.seed}, noise off, {t.seconds:.0f} s; "
+             f"{t.width_px}x{t.height_px} px, {t.spp} spp, seed {t.seed}, noise off; "
              "rendered objects: " + ", ".join(f"{o}_{v} -> {sh}" for (o, v), sh in sorted(t.shapes.items())),
              f"fit: {f.optimizer}; concentration_scale searched in [{f.scale_bounds[0]:.4g}, {f.scale_bounds[1]:.4g}]",
              f"reduced chi^2 {f.chi2_reduced:.3g}, rms weighted residual {f.rms_weighted:.3g} (sigmas: "
@@ -526,6 +528,8 @@ def report_lines(f: Fit) -> list:
     for k in PARAMS:
         sg = f.sigma_rel[k]
         status = "fitted" if k in f.fitted else f"held: {f.held.get(k, '')}"
+        if k in f.fitted and (sg is None or sg > WEAK_REL):
+            status += f" (poorly constrained: 1-sigma above {100 * WEAK_REL:g}%)"
         lines.append(f"{k:28s} {_fmt(f.start[k]):>10s} {_fmt(f.values[k]):>10s} "
                      f"{(f'{100 * sg:.2f}%' if sg is not None else '-'):>9s}  {status}")
     g = f.values["camera.exposure_gain"]
@@ -549,6 +553,8 @@ def scene_text(f: Fit, scene_path: str | Path, out_path: str | Path, base_name: 
     try:
         base = os.path.relpath(sp, out_dir)
     except ValueError:
+        base = str(sp)
+    if base.startswith(".."):  # another tree: the absolute path reads better and survives a move of --out
         base = str(sp)
     v = f.values
 
