@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "scenes" / "mus_polar3d.toml"
 EXE = [sys.executable, "-m", "simscatter.cli", "calibrate"]
 
-#: the hidden rig: every unknown 13-30 % off the scene's (0.04, 0.3, 5.0, 1.5)
+#: the hidden rig: concentration 30 % above the scene's 0.04, gain x radiances 29 % / 52 % below the
+#: scene's (2.2 x 0.3, 2.2 x 5.0)
 HIDDEN = {"medium.concentration_scale": 0.052, "lighting.radiance": 0.36, "lighting.ceiling_radiance": 4.1,
           "camera.exposure_gain": 1.3}
 DOSES_ML = (0.0, 20.0, 40.0, 60.0)
@@ -74,16 +75,19 @@ def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path
     for k, e in errs.items():
         assert abs(e) <= TOL, f"{k}: fitted {got[k]:.5g}, true {true[k]:.5g} ({100 * e:+.1f}%)"
     # the scene's start was far enough away that recovering it is not the start itself
-    assert abs(0.04 / true["concentration_scale"] - 1) > 3 * TOL
-    assert abs(1.5 * 5.0 / true["exposure_gain x ceiling_radiance"] - 1) > 3 * TOL
+    from simscatter.config import load_scene
+    start = load_scene(SCENE)
+    assert abs(start.medium.concentration_scale / true["concentration_scale"] - 1) > 3 * TOL
+    assert abs(start.camera.exposure_gain * start.lighting.radiance / true["exposure_gain x radiance"] - 1) > 3 * TOL
+    assert abs(start.camera.exposure_gain * start.lighting.ceiling_radiance
+               / true["exposure_gain x ceiling_radiance"] - 1) > 3 * TOL
     # the gain alone is reported as not identifiable, held at the scene's value
-    assert gain == 1.5
+    assert gain == start.camera.exposure_gain
     assert "not identifiable" in r.stdout and "camera.exposure_gain" in r.stdout
     # where each value came from, and the file is a scene that loads with the fitted values
     text = fitted.read_text()
     assert "concentration_scale = " in text and "# fitted by `simscatter calibrate`" in text
     assert "held at the scene's value" in text and "surrogate seed 0" in text
-    from simscatter.config import load_scene
     spec = load_scene(fitted)
     assert spec.medium.concentration_scale == pytest.approx(scale)
     assert spec.tank == load_scene(SCENE).tank  # the rest is the base scene's

@@ -3,6 +3,7 @@ silently mixed, corrupted or orphaned. Kill and race tests run real processes.""
 import errno
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -71,7 +72,9 @@ def test_edited_scene_base_or_replaced_mesh_is_refused_not_mixed(tmp_path, varia
             "--views", "front", "--doses", "0,30", "--out", str(tmp_path / "out")] + TINY
     assert CliRunner().invoke(main, args).exit_code == 0
     base = (tmp_path / "mus_polar3d.toml").read_text()
-    (tmp_path / "mus_polar3d.toml").write_text(base.replace("exposure_gain = 1.5", "exposure_gain = 2.5"))
+    edited = re.sub(r"(?m)^exposure_gain = [0-9.]+", "exposure_gain = 9.5", base)
+    assert edited != base
+    (tmp_path / "mus_polar3d.toml").write_text(edited)
     r = CliRunner().invoke(main, args)  # the edit is in the scene's base file
     _one_line_error(r, "mus_polar3d.toml")
     (tmp_path / "mus_polar3d.toml").write_text(base)
