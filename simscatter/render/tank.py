@@ -505,7 +505,6 @@ def _class(variant: str):
         def to_string(self):
             return f"TankIntegrator[max_depth={self.max_depth}, wall_nee={self.wall_nee}]"
 
-    TankIntegrator.Connection = WallConnection
     return TankIntegrator
 
 
