@@ -1,30 +1,10 @@
-"""The oracle's truth of a sample, rendered: the true direct transmission t and backscatter B.
+"""The oracle's truth of a sample, rendered: the maps t, t_clean, B and t_object that
+:mod:`simscatter.descatter.truth` defines (the image model and what each map means are in its
+docstring), holds, stores and applies; that module scores and renders nothing.
 
-Image model (Schechner & Karpel 2005): I_t = J_t t + B_t per polarizer angle t.
-
-- ``t`` (H, W): the sensor-response-weighted direct transmission along each pixel's water path,
-  t = sum_l R(l) exp(-sigma_t(l) L) / sum_l R(l), L = the ground truth's ``water_path_m`` (the
-  camera ray's length in water to the object). Exact for the direct light of a grey object under
-  spectrally flat light (the rig's lights are flat); for a coloured object it is an approximation
-  (the true weight would be R times the object's radiance spectrum). ``t_clean`` is the same for
-  clean water (its own absorption): CleanWater = J t_clean, so the oracle's target is
-  J t_clean = (I - B) t_clean / t.
-- ``B`` (H, W, 4): the four angle images of the same scene (same spec, seed, spp, medium, gain)
-  rendered with the object a perfect absorber (a ``pplastic`` with diffuse and specular reflectance
-  0: it reflects nothing), noise off. Every photon that reaches the camera then never touched the
-  object: on the mask exactly the veiling light in front of it; off the mask what the medium and
-  the backdrop give, which the sample's images also hold, less the object's light scattered in
-  the water (tests/test_descatter_truth.py measures how close). Clean water's own backscatter is
-  taken as 0 (pure water's scattering is ~1e-3 /m).
-- ``t_object`` (H, W): the transmission of the object's own light to the camera *with* what the
-  medium scatters forward into the same pixel, relative to clean water: E_turbid / E_clean, two
-  renders of the scene with the lights off and the object a uniform Lambertian emitter (black BSDF).
-  The emulsion scatters mostly forward (g ~ 0.7), so I - B is J t_object, well above J t (1.2x at
-  30 ml, 1.5x at 60 ml in the default rig): the oracle divides by t_object. What it cannot undo is
-  the dimmer light *reaching* the object through the emulsion.
-
-The maps, their file (``MuS-Polar3D_Truth/<name>.npz``) and the oracle itself are in
-:mod:`simscatter.descatter.truth`, which scores and renders nothing.
+Here: t and t_clean from the ground truth's water path and the sensor-weighted spectra; B from the
+same scene with the object a perfect absorber (noise off); t_object from two renders, turbid and
+clean, with the lights off and the object a uniform Lambertian emitter.
 """
 from __future__ import annotations
 

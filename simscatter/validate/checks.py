@@ -10,7 +10,7 @@
    exp(-sigma_t(lambda) d) per pixel, d = the pixel's water path.
 3. Malus' law with a finite extinction ratio for :func:`simscatter.camera.analyzer_images`.
 4. Schechner & Karpel's B_inf, p_scat and t estimated from a capture with the rig's own lights
-   (:func:`schechner_karpel_check`) against the simulator's true values (``descatter/truth.py``).
+   (:func:`schechner_karpel_check`) against the simulator's true values (``simulate/truth.py``).
 5. Eq. 1 for the rig's own lights (environment, ceiling panel, backdrop; :func:`simscatter.eq1.evaluate_rig`)
    against ``simscatter_single`` renders (:mod:`simscatter.render.single`: exactly one scattering
    event, whatever the number of wall interactions), per dose (:func:`compare_rig_dose`).

@@ -243,7 +243,7 @@ def _markdown(spec, light, st, results, bl, malus, timing, v, sk=(), rig=()) -> 
                  f"{st.sk_height_px} px, {st.sk_spp} spp, sensor noise off. Estimated as "
                  "`descatter.methods.schechner_karpel` does (B_inf, p_scat and the AoP from object-free pixels away "
                  "from the object, then t = 1 - B / B_inf with B = polarization difference / p_scat); true values from "
-                 "the oracle's renders (`descatter/truth.py`): t = direct transmission of each object pixel's water "
+                 "the oracle's renders (`simulate/truth.py`): t = direct transmission of each object pixel's water "
                  "path (t_object: with forward scattering), B = the veiling light in front of the object (object made "
                  "a perfect absorber), B_inf = object-free B / (1 - t_bg), t_bg = the direct transmission of the whole "
                  "tank depth there (SK assumes t_bg = 0). B in S0 units.\n")
