@@ -260,6 +260,77 @@ def _sweep_bench(args) -> None:
           f"{samples * q_reused / 3600:.2f} h at the quick quality ({qw}x{qh}, {qspp} spp).\n")
 
 
+def _polar_maps(stokes):
+    s0 = np.maximum(stokes[..., 0], 1e-12)
+    return s0, np.hypot(stokes[..., 1], stokes[..., 2]) / s0, 0.5 * np.arctan2(stokes[..., 2], stokes[..., 1])
+
+
+def _denoise_row(ref, img, mask) -> dict:
+    """Errors of ``img`` against the converged ``ref`` over ``mask``: S0 bias of the region mean and
+    per-pixel relative RMS error, per-pixel DoP (mean and RMS error), AoP (mean absolute error where
+    the reference's DoP >= 0.05)."""
+    r0, rd, ra = _polar_maps(ref)
+    i0, idp, ia = _polar_maps(img)
+    dang = np.degrees(np.abs(np.angle(np.exp(2j * (ia - ra))))) / 2.0   # AoP is defined modulo 180 deg
+    pol = mask & (rd >= 0.05)
+    return {"s0_bias": float(i0[mask].mean() / r0[mask].mean() - 1.0),
+            "s0_rel_rmse": float(np.sqrt(np.mean((i0[mask] - r0[mask]) ** 2)) / r0[mask].mean()),
+            "dop_ref": float(rd[mask].mean()), "dop": float(idp[mask].mean()),
+            "dop_rmse": float(np.sqrt(np.mean((idp[mask] - rd[mask]) ** 2))),
+            "aop_mae_deg": float(dang[pol].mean()) if pol.any() else None}
+
+
+def _denoise_bench(args) -> None:
+    """render.denoise = "oidn" against a converged render: its S0, DoP and AoP bias per region, and
+    the same figures for the undenoised render, at args.doses; writes render/data/denoise_bias.json
+    (the sidecar's ``denoise.bias_measured``) with --record."""
+    from .denoise import BIAS_FILE, denoise_stokes
+    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides({
+        "render.width_px": args.width, "render.height_px": args.height, "camera.noise": "off"})
+    material = load_material(spec.object.material)
+    ref_spp = args.spp * args.ref_factor
+    setup = (f"{args.width}x{args.height}, {spec.object.shape} ({material.name}), front view, default rig, "
+             f"{args.spp} spp denoised against {ref_spp} spp (simscatter_tank, another seed)")
+    print(f"## Denoiser bias (render.denoise = \"oidn\")\n\n{setup}; S0 bias = region mean over the "
+          "reference's - 1; rel RMSE per pixel (includes the reference's own noise, about "
+          f"1/{int(np.sqrt(args.ref_factor))} of the undenoised render's); DoP per pixel; AoP mean absolute "
+          "error where the reference's DoP >= 0.05\n")
+    print("| dose ml | region | image | S0 bias | S0 rel RMSE | DoP (ref) | DoP RMSE | AoP MAE deg | s |\n"
+          "|---|---|---|---|---|---|---|---|---|")
+    record = {"setup": setup, "date": time.strftime("%Y-%m-%d"),
+              "note": f"s0_rel_rmse, dop_rmse and aop_mae_deg include the {ref_spp}-spp reference's own noise",
+              "doses_ml": {}}
+    for dose in args.doses:
+        shot = Shot(spec, material, "front", dose)
+        scene = shot.scene(albedo=False, spp=args.spp)
+        raw = shot.render(scene, 11, args.spp)
+        t0 = time.perf_counter()
+        den = denoise_stokes(raw, "oidn")
+        dt = time.perf_counter() - t0
+        ref = shot.render(scene, 99, ref_spp)
+        mask = shot.trace(scene).mask
+        rows = {}
+        for region, m in (("object", mask), ("backdrop", ~mask)):
+            for label, img in (("rendered", raw), ("denoised", den)):
+                r = _denoise_row(ref, img, m)
+                rows[f"{region}_{label}"] = r
+                aop = f"{r['aop_mae_deg']:.2f}" if r["aop_mae_deg"] is not None else "-"
+                print(f"| {dose:g} | {region} | {label} | {100 * r['s0_bias']:+.2f}% | {r['s0_rel_rmse']:.3f} | "
+                      f"{r['dop']:.4f} ({r['dop_ref']:.4f}) | {r['dop_rmse']:.4f} | {aop} | "
+                      f"{dt if label == 'denoised' else 0:.2f} |")
+        record["doses_ml"][f"{dose:g}"] = rows
+    print()
+    if args.record:
+        from importlib import resources
+        from pathlib import Path
+        path = Path(str(resources.files("simscatter.render"))) / "data" / BIAS_FILE
+        path.parent.mkdir(exist_ok=True)
+        with open(path, "w") as f:
+            json.dump(record, f, indent=1)
+            f.write("\n")
+        print(f"(recorded in {path})\n")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=256)
@@ -271,6 +342,10 @@ def main(argv=None) -> None:
     ap.add_argument("--integrator", action="store_true",
                     help="the integrator benchmark instead (simscatter_tank vs volpath, --doses)")
     ap.add_argument("--doses", type=lambda v: [float(x) for x in v.split(",")], default=[0.0, 30.0, 60.0])
+    ap.add_argument("--denoise", action="store_true",
+                    help="the denoiser's bias instead (render.denoise = oidn against a converged render, --doses)")
+    ap.add_argument("--ref-factor", type=int, default=16, help="--denoise: the reference's spp over --spp")
+    ap.add_argument("--record", action="store_true", help="--denoise: write render/data/denoise_bias.json")
     ap.add_argument("--quick-width", type=int, default=64)
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
@@ -280,6 +355,9 @@ def main(argv=None) -> None:
         return
     if args.integrator:
         _integrator_bench(args)
+        return
+    if args.denoise:
+        _denoise_bench(args)
         return
     info = backend()
     spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides(

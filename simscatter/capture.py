@@ -17,6 +17,7 @@ import numpy as np
 
 from . import camera, texture
 from .config import SceneSpec, SpecError
+from .denoise import denoise_stokes, sidecar_entry as denoise_entry
 from .materials import MaterialSpec
 from .medium import MediumCoefficients
 from .simulate import (  # noqa: F401 (ObjectInTank, object_in_tank, rendered_spec: re-exported)
@@ -201,6 +202,13 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     gt = reference.ground_truth if reference is not None else shot.trace(scene)
     t["ground_truth"] = time.perf_counter() - t0
     texture_meta = measure_texture(shot, gt)
+    if spec.render.denoise != "off":
+        note(f"denoising ({spec.render.denoise})")
+        t0 = time.perf_counter()
+        stokes = denoise_stokes(stokes, spec.render.denoise)
+        if clean_stokes is not None:
+            clean_stokes = denoise_stokes(clean_stokes, spec.render.denoise)
+        t["denoise"] = time.perf_counter() - t0
 
     gain = exposure_gain(spec, stokes, clean_stokes, reference)
     images, raw = develop(spec, stokes, gain, [seed, k, 1])
@@ -214,7 +222,8 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
                                   camera.MOSAIC_ANGLES_DEG if raw is not None else None)
     common = dict(obj=obj, shot=shot, placed=placed, seed=seed, spp=eff_spp, variant=info.variant,
                   camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
-                  texture=texture_meta, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info))
+                  texture=texture_meta, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info),
+                  denoise=denoise_entry(spec.render.denoise))
 
     def meta(name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
         return sidecar.sample_sidecar(name=name, kk=kk, coeffs=coeffs, images=imgs,

@@ -132,6 +132,9 @@ class RenderSpec:
     # "tank": simscatter_tank (render/tank.py: spectral MIS, next-event estimation through the
     # walls); "volpath": Mitsuba's volpath, the reference it is tested against
     integrator: str = spec_field(choices=("tank", "volpath"), default="tank")
+    # "oidn": Intel Open Image Denoise on each render's four analyzer images (simscatter/denoise.py;
+    # biased: its measured bias goes into the sidecar); "off": the renders as they are
+    denoise: str = spec_field(choices=("off", "oidn"), default="off")
     width_px: int = spec_field(0, 20000, default=0)  # 0 = sensor_width_px / 2 (one micro-polarizer channel)
     height_px: int = spec_field(0, 20000, default=0)
 

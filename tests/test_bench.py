@@ -22,3 +22,17 @@ def test_integrator_bench_reports_every_integrator(capsys, variant):
     rows = [l for l in out.splitlines() if l.startswith("| 30 |")]
     assert [r.split("|")[2].strip() for r in rows] == [label for label, _, _ in INTEGRATORS]
     assert float(re.search(r"\| 30 \| volpath \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| ([0-9.]+)x", out).group(1)) == 1.0
+
+
+@pytest.mark.slow
+def test_denoise_bench_reports_both_images_per_region(capsys, variant):
+    from simscatter.bench import main
+    main(["--denoise", "--width", "24", "--height", "20", "--spp", "4", "--ref-factor", "4", "--doses", "30"])
+    out = capsys.readouterr().out
+    rows = [[c.strip() for c in l.split("|")[1:-1]] for l in out.splitlines() if l.startswith("| 30 |")]
+    assert [(r[1], r[2]) for r in rows] == [("object", "rendered"), ("object", "denoised"),
+                                            ("backdrop", "rendered"), ("backdrop", "denoised")]
+    # the denoised image is closer to the 16-spp reference, pixel by pixel, than the 4-spp render
+    rmse = {(r[1], r[2]): float(r[4]) for r in rows}
+    assert rmse[("backdrop", "denoised")] < rmse[("backdrop", "rendered")]
+    assert "recorded in" not in out        # without --record the shipped measurement is left alone

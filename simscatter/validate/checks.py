@@ -430,7 +430,8 @@ def schechner_karpel_check(spec, dose_ml: float, st: Settings, shape: str = "sph
     from ..descatter.methods import schechner_karpel, schechner_karpel_estimate
     from ..materials import load_material
     from ..simulate.truth import compute_truth, response_weighted_transmission
-    sp = sized(spec, st.sk_width_px, st.sk_height_px, **{"object.shape": shape, "camera.noise": "off"})
+    sp = sized(spec, st.sk_width_px, st.sk_height_px,
+               **{"object.shape": shape, "camera.noise": "off", "render.denoise": "off"})  # never denoised
     mat = load_material(sp.object.material)
     cap, _ = capture(sp, mat, "front", dose_ml, k=1, seed=st.seed, spp=st.sk_spp, clean_reference=False)
     gain = cap.metadata["sensor"]["gain_per_radiance"]

@@ -1,0 +1,102 @@
+"""render.denoise: the OIDN pass on the four analyzer images, its Stokes algebra, its bad input,
+and what a capture records about it."""
+import numpy as np
+import pytest
+
+from simscatter.denoise import denoise_stokes, measured_bias
+
+from conftest import QUICK
+
+
+def _field(h=96, w=128):
+    """A smooth, partly polarized Stokes field: S0 ramps 0.2 -> 0.5, DoP 0.3, AoP 10 -> 50 deg."""
+    y, x = np.mgrid[0:h, 0:w]
+    s0 = 0.2 + 0.3 * x / (w - 1)
+    aop = np.radians(10.0 + 40.0 * y / (h - 1))
+    s = np.zeros((h, w, 4))
+    s[..., 0], s[..., 1], s[..., 2] = s0, 0.3 * s0 * np.cos(2 * aop), 0.3 * s0 * np.sin(2 * aop)
+    s[..., 3] = 0.01 * s0
+    return s, aop
+
+
+def _noisy(s, rel, seed):
+    """Independent relative noise on each analyzer image, as separate renders would have it."""
+    rng = np.random.default_rng(seed)
+    i = [0.5 * (s[..., 0] + s[..., 1]), 0.5 * (s[..., 0] + s[..., 2]), 0.5 * (s[..., 0] - s[..., 1]), 0.5 * (s[..., 0] - s[..., 2])]
+    i = [np.maximum(x * (1 + rel * rng.standard_normal(x.shape)), 0.0) for x in i]
+    out = s.copy()
+    out[..., 0] = 0.5 * sum(i)
+    out[..., 1], out[..., 2] = i[0] - i[2], i[1] - i[3]
+    return out
+
+
+def _dop_aop(s):
+    return np.hypot(s[..., 1], s[..., 2]) / s[..., 0], 0.5 * np.arctan2(s[..., 2], s[..., 1])
+
+
+def test_off_returns_the_render_itself():
+    s, _ = _field(8, 8)
+    assert denoise_stokes(s, "off") is s
+
+
+def test_oidn_cuts_noise_and_keeps_the_means():
+    clean, aop = _field()
+    noisy = _noisy(clean, 0.3, seed=1)
+    den = denoise_stokes(noisy, "oidn")
+    assert den.shape == noisy.shape and np.isfinite(den).all()
+    err = lambda img: np.sqrt(np.mean((img[..., 0] - clean[..., 0]) ** 2)) / clean[..., 0].mean()
+    assert err(den) < 0.5 * err(noisy)                              # at least 2x less noise on S0
+    assert den[..., 0].mean() == pytest.approx(clean[..., 0].mean(), rel=0.02)
+    dop_n, aop_n = _dop_aop(noisy)
+    dop_d, aop_d = _dop_aop(den)
+    # the noisy DoP is biased upwards by the noise; the denoised one is close to the truth
+    assert abs(dop_d.mean() - 0.3) < 0.03 < abs(dop_n.mean() - 0.3)
+    mae = lambda a: np.degrees(np.abs(np.angle(np.exp(2j * (a - aop))))).mean() / 2
+    assert mae(aop_d) < 0.5 * mae(aop_n) and mae(aop_d) < 5.0
+    assert (dop_d <= 1.0 + 1e-9).all()
+    assert np.array_equal(den[..., 3], noisy[..., 3])                # S3: no analyzer sees it
+
+
+def test_fully_polarized_light_stays_physical():
+    s, _ = _field(64, 64)
+    s[..., 1:3] /= 0.3                                               # DoP 1
+    den = denoise_stokes(_noisy(s, 0.2, seed=2), "oidn")
+    dop, _ = _dop_aop(den)
+    assert (dop <= 1.0 + 1e-9).all() and dop.mean() > 0.8
+
+
+@pytest.mark.parametrize("bad, needle", [(np.full((4, 4, 4), np.nan), "NaN"), (np.zeros((4, 4)), "shape")])
+def test_bad_renders_are_refused(bad, needle):
+    with pytest.raises(ValueError, match=needle):
+        denoise_stokes(bad, "oidn")
+
+
+def test_unknown_method_is_refused():
+    with pytest.raises(ValueError, match="choose one of"):
+        denoise_stokes(_field(4, 4)[0], "bm3d")
+
+
+def test_bad_scene_key_is_refused(quick_spec):
+    from simscatter.config import SpecError
+    with pytest.raises(SpecError, match="render.denoise"):
+        quick_spec.with_overrides({"render.denoise": "yes"})
+
+
+def test_capture_records_the_denoiser_and_its_measured_bias(variant, quick_spec):
+    from simscatter.capture import capture
+    from simscatter.materials import load_material
+    spec = quick_spec.with_overrides({"render.width_px": 32, "render.height_px": 27, "render.spp": 4})
+    mat = load_material(spec.object.material)
+    off, _ = capture(spec, mat, "front", 30.0, k=3, seed=5, clean_reference=False)
+    on, _ = capture(spec.with_overrides({"render.denoise": "oidn"}), mat, "front", 30.0, k=3, seed=5,
+                    clean_reference=False)
+    assert off.metadata["denoise"] == {"method": "off"}
+    d = on.metadata["denoise"]
+    assert d["method"] == "oidn" and "Open Image Denoise" in d["library"]
+    assert d["bias_measured"] == measured_bias() and "30" in d["bias_measured"]["doses_ml"]
+    assert on.metadata["seed"] == 5 and np.isfinite(on.images).all()
+    # the same render, denoised: smoother (less pixel-to-pixel variation) and about as bright
+    rough = lambda img: np.abs(np.diff(img[..., 0], axis=1)).mean()
+    assert rough(on.stokes) < 0.7 * rough(off.stokes)
+    assert on.stokes[..., 0].mean() == pytest.approx(off.stokes[..., 0].mean(), rel=0.1)
+    assert "denoise" in on.timings_s
