@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from . import polar
 from ._paths import data_dir
 from .capture import capture
 from .config import load_scene
@@ -260,17 +261,12 @@ def _sweep_bench(args) -> None:
           f"{samples * q_reused / 3600:.2f} h at the quick quality ({qw}x{qh}, {qspp} spp).\n")
 
 
-def _polar_maps(stokes):
-    s0 = np.maximum(stokes[..., 0], 1e-12)
-    return s0, np.hypot(stokes[..., 1], stokes[..., 2]) / s0, 0.5 * np.arctan2(stokes[..., 2], stokes[..., 1])
-
-
 def _denoise_row(ref, img, mask) -> dict:
     """Errors of ``img`` against the converged ``ref`` over ``mask``: S0 bias of the region mean and
     per-pixel relative RMS error, per-pixel DoP (mean and RMS error), AoP (mean absolute error where
     the reference's DoP >= 0.05)."""
-    r0, rd, ra = _polar_maps(ref)
-    i0, idp, ia = _polar_maps(img)
+    r0, rd, ra = ref[..., 0], polar.dolp(ref), polar.aolp(ref)
+    i0, idp, ia = img[..., 0], polar.dolp(img), polar.aolp(img)
     dang = np.degrees(np.abs(np.angle(np.exp(2j * (ia - ra))))) / 2.0   # AoP is defined modulo 180 deg
     pol = mask & (rd >= 0.05)
     return {"s0_bias": float(i0[mask].mean() / r0[mask].mean() - 1.0),

@@ -25,6 +25,8 @@ from importlib import resources
 
 import numpy as np
 
+from .polar import four_angles
+
 METHODS = ("off", "oidn")
 BIAS_FILE = "denoise_bias.json"
 
@@ -49,11 +51,9 @@ def denoise_stokes(stokes: np.ndarray, method: str) -> np.ndarray:
     if not np.all(np.isfinite(stokes)):
         raise ValueError("the render has NaN or Inf pixels; refusing to denoise them")
     oidn = _oidn()
-    s0, s1, s2 = stokes[..., 0], stokes[..., 1], stokes[..., 2]
-    images = [np.maximum(0.5 * (s0 + s1), 0.0), np.maximum(0.5 * (s0 + s2), 0.0),
-              np.maximum(0.5 * (s0 - s1), 0.0), np.maximum(0.5 * (s0 - s2), 0.0)]
+    images = np.maximum(four_angles(stokes), 0.0)
     out = []
-    for im in images:
+    for im in np.moveaxis(images, -1, 0):
         rgb = np.ascontiguousarray(np.repeat(im[..., None], 3, axis=2), dtype=np.float32)
         den = oidn.denoise(rgb, hdr=True, quality="high")
         out.append(np.maximum(np.asarray(den, dtype=np.float64).mean(axis=2), 0.0))
