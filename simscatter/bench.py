@@ -89,48 +89,65 @@ INTEGRATORS = (("volpath", "volpath", None),
                ("tank", "tank", {}))
 
 
-def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(11, 12)):
-    """Two seeds of S0 after a warm-up render (kernel compiled): (wall-clock and CPU seconds per
-    render, relative noise on the object and on the backdrop, as :func:`_noise`, and the region
-    means). CPU seconds (every thread of the process) stay comparable when other work shares the
-    machine; wall-clock seconds do not."""
+def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(11, 12, 13, 14)):
+    """S0 renders of ``seeds`` after a warm-up render (kernel compiled): wall-clock and CPU seconds
+    per render, and per region (object, backdrop) the relative per-pixel noise (the per-pixel
+    standard deviation over the seeds, root mean square over the region, over the region's mean),
+    the same from each disjoint pair of seeds (``*_pairs``: the measurement's own spread) and the
+    region means. CPU seconds (every thread of the process) stay comparable when other work shares
+    the machine; wall-clock seconds do not."""
     from .simulate import tank_integrator
     shot = Shot(spec.with_overrides({"render.integrator": integrator}), material, "front", dose_ml)
     extra = {"integrator": tank_integrator(shot.spec, switches)} if switches else None
     scene = shot.scene(albedo=False, spp=spp, extra=extra)
     shot.render(scene, 1, 1)
     t0, c0 = time.perf_counter(), time.process_time()
-    a, b = (shot.render(scene, seed, spp)[..., 0] for seed in seeds)
-    dt, dc = (time.perf_counter() - t0) / 2, (time.process_time() - c0) / 2
+    imgs = np.stack([shot.render(scene, seed, spp)[..., 0] for seed in seeds])
+    dt, dc = (time.perf_counter() - t0) / len(seeds), (time.process_time() - c0) / len(seeds)
     mask = shot.trace(scene).mask
-    rel = lambda m: float(np.std((a - b)[m]) / np.sqrt(2) / max(0.5 * (a[m] + b[m]).mean(), 1e-12))
-    return {"s": dt, "cpu_s": dc, "object": rel(mask), "backdrop": rel(~mask),
-            "mean_object": float(0.5 * (a + b)[mask].mean()), "mean_backdrop": float(0.5 * (a + b)[~mask].mean())}
+
+    def rel(x, m):
+        return float(np.sqrt(x.var(axis=0, ddof=1)[m].mean()) / max(x.mean(axis=0)[m].mean(), 1e-12))
+
+    out = {"s": dt, "cpu_s": dc}
+    for name, m in (("object", mask), ("backdrop", ~mask)):
+        out[name] = rel(imgs, m)
+        out[name + "_pairs"] = [rel(imgs[i:i + 2], m) for i in range(0, len(seeds) - 1, 2)]
+        out["mean_" + name] = float(imgs.mean(axis=0)[m].mean())
+    return out
 
 
 def _integrator_bench(args) -> None:
     """simscatter_tank against volpath: time, noise and efficiency = 1 / (time x variance) per
     region (both estimators are unbiased, tests/test_tank.py, so the seed-to-seed variance is
-    their MSE), and the share of each of its two techniques."""
+    their MSE), and the share of each of its two techniques. The efficiencies in brackets come from
+    each disjoint pair of seeds alone: how far one such measurement can move."""
     info = backend()
     spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides({
         "render.width_px": args.width, "render.height_px": args.height, "camera.noise": "off"})
     material = load_material(spec.object.material)
+    seeds = tuple(range(11, 11 + args.seeds))
     px = args.width * args.height
     print(f"## Integrator benchmark ({info.variant}, {info.threads} threads)\n")
     print(f"{args.width}x{args.height}, {args.spp} spp ({spec.render.sampler}), default rig, "
           f"{spec.object.shape} ({material.name}), front view, camera noise off; noise = relative per-pixel "
-          "std of S0 from two seeds; efficiency = 1 / (CPU time x variance), relative to volpath (CPU seconds "
-          "of the process, which stay comparable when other work shares the machine)\n")
+          f"std of S0 over {len(seeds)} seeds; efficiency = 1 / (CPU time x variance), relative to volpath (CPU "
+          "seconds of the process, which stay comparable when other work shares the machine); in brackets the "
+          "efficiency from each disjoint pair of seeds alone\n")
     print("| dose ml | integrator | s per render | CPU s per render | M samples per CPU s | noise object | noise backdrop "
           "| efficiency object | efficiency backdrop | mean S0 object / backdrop |\n|---|---|---|---|---|---|---|---|---|---|")
     for dose in args.doses:
-        runs = {label: _integrator_run(spec, material, dose, integ, sw, args.spp) for label, integ, sw in INTEGRATORS}
+        runs = {label: _integrator_run(spec, material, dose, integ, sw, args.spp, seeds)
+                for label, integ, sw in INTEGRATORS}
         ref = runs["volpath"]
         for label, r in runs.items():
-            eff = [(ref["cpu_s"] * ref[k] ** 2) / (r["cpu_s"] * r[k] ** 2) for k in ("object", "backdrop")]
+            cells = []
+            for k in ("object", "backdrop"):
+                eff = (ref["cpu_s"] * ref[k] ** 2) / (r["cpu_s"] * r[k] ** 2)
+                pairs = [(ref["cpu_s"] * a ** 2) / (r["cpu_s"] * b ** 2) for a, b in zip(ref[k + "_pairs"], r[k + "_pairs"])]
+                cells.append(f"{eff:.2f}x" + (f" ({', '.join(f'{e:.1f}' for e in pairs)})" if len(pairs) > 1 else ""))
             print(f"| {dose:g} | {label} | {r['s']:.2f} | {r['cpu_s']:.2f} | {px * args.spp / r['cpu_s'] / 1e6:.3f} | {r['object']:.3f} | "
-                  f"{r['backdrop']:.3f} | {eff[0]:.2f}x | {eff[1]:.2f}x | "
+                  f"{r['backdrop']:.3f} | {cells[0]} | {cells[1]} | "
                   f"{r['mean_object']:.4f} / {r['mean_backdrop']:.4f} |")
     print()
 
@@ -338,6 +355,7 @@ def main(argv=None) -> None:
     ap.add_argument("--integrator", action="store_true",
                     help="the integrator benchmark instead (simscatter_tank vs volpath, --doses)")
     ap.add_argument("--doses", type=lambda v: [float(x) for x in v.split(",")], default=[0.0, 30.0, 60.0])
+    ap.add_argument("--seeds", type=int, default=4, help="--integrator: renders per integrator and dose (>= 2)")
     ap.add_argument("--denoise", action="store_true",
                     help="the denoiser's bias instead (render.denoise = oidn against a converged render, --doses)")
     ap.add_argument("--ref-factor", type=int, default=16, help="--denoise: the reference's spp over --spp")
@@ -346,6 +364,8 @@ def main(argv=None) -> None:
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
     args = ap.parse_args(argv)
+    if args.seeds < 2:
+        ap.error("--seeds must be at least 2 (the noise is the spread between seeds)")
     if args.sweep:
         _sweep_bench(args)
         return

@@ -22,6 +22,17 @@ def test_integrator_bench_reports_every_integrator(capsys, variant):
     rows = [l for l in out.splitlines() if l.startswith("| 30 |")]
     assert [r.split("|")[2].strip() for r in rows] == [label for label, _, _ in INTEGRATORS]
     assert float(re.search(r"\| 30 \| volpath \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| [0-9.]+ \| ([0-9.]+)x", out).group(1)) == 1.0
+    # four seeds by default: each row also gives the efficiency from each of the two seed pairs
+    cells = [[c.strip() for c in r.split("|")[1:-1]] for r in rows]
+    assert all(re.fullmatch(r"[0-9.]+x \([0-9.]+, [0-9.]+\)", c[7]) for c in cells), cells
+    assert cells[0][7] == "1.00x (1.0, 1.0)"
+
+
+def test_integrator_bench_needs_two_seeds(capsys):
+    from simscatter.bench import main
+    with pytest.raises(SystemExit) as exc:
+        main(["--integrator", "--seeds", "1"])
+    assert exc.value.code == 2 and "--seeds must be at least 2" in capsys.readouterr().err
 
 
 @pytest.mark.slow
