@@ -48,7 +48,6 @@ def _naive(spec, material, dose_ml, spp, seed):
 def _efficiency(spec, material, dose_ml, spp):
     """Noise of I_0 at equal spp: from the Stokes render vs through a polarizer sheet (theta = 0).
     Returns (ours, naive) relative per-pixel noise over the whole frame."""
-    from . import polar
     from .simulate import LUMINANCE, render_film
     shot = Shot(spec, material, "front", dose_ml)
     ours = shot.scene(albedo=False, spp=spp)
