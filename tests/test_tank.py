@@ -83,6 +83,24 @@ def test_layer_jacobian_limits(mi_dr):
     assert float(jac[0]) == pytest.approx(1 / (N_W ** 2 * (0.1 / N_W + 0.008 / N_G + 0.44 / N_A) ** 2), rel=1e-5)
 
 
+def test_russian_roulette_survival(mi_dr):
+    """Below the cap depth a path whose throughput has not fallen always survives (no 1/0.95 boost
+    at every reflection of light trapped in the box); a fallen throughput is its own survival
+    probability; beyond the cap depth survival is at most 0.95, so every path ends."""
+    from simscatter.render.tank import RR_CAP_DEPTH, rr_survival
+    mi, dr = mi_dr
+    thr = mi.Float([0.01, 0.5, 0.97, 1.0, 3.0])
+    below = np.array(rr_survival(dr, thr, mi.UInt32(RR_CAP_DEPTH)))
+    above = np.array(rr_survival(dr, thr, mi.UInt32(RR_CAP_DEPTH + 1)))
+    assert below == pytest.approx([0.01, 0.5, 0.97, 1.0, 1.0])
+    assert above == pytest.approx([0.01, 0.5, 0.95, 0.95, 0.95])
+    assert RR_CAP_DEPTH >= 64
+    with pytest.raises(Exception, match="rr_cap_depth must be >= 0"):
+        from simscatter.render import tank
+        tank.register()
+        mi.load_dict({"type": tank.PLUGIN, "rr_cap_depth": -1})
+
+
 def test_solver_converges_over_the_rig(mi_dr):
     """Water 0-0.3 m, glass 8 mm, air 5 mm-0.6 m, offsets 0-1.5 m: converged nearly everywhere,
     and where it says so the offset matches."""

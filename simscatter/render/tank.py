@@ -47,7 +47,12 @@ s < n_air, and paths beyond it are path-sampled. From vertices in air (the backd
 sampled with an ordinary shadow ray.
 
 The environment, emitting objects (the oracle's transmission renders) and panels seen through any
-other chain are found by path sampling, as in ``volpath``. Russian roulette as in ``volpath``.
+other chain are found by path sampling, as in ``volpath``. Russian roulette on the MIS-weighted
+throughput, as in ``volpath``, but without ``volpath``'s 0.95 cap on the survival probability for
+the first :data:`RR_CAP_DEPTH` events (:func:`rr_survival`): the water-filled glass box traps light
+by total internal reflection (directions near the box's diagonals reflect at every face), whose
+throughput does not fall, and a 0.95 cap at each of its reflections multiplied the rare surviving
+paths by 0.95^-n (depth-60 paths of weight ~600 in clean water, BENCHMARKS.md).
 ``max_depth`` counts scattering and interface events (the connection's two interfaces included),
 -1 = unlimited. Random numbers inside the loop come from a per-path PCG32 seeded by the scene's
 sampler (whose pixel, lens and wavelength samples keep their stratification). Only JIT polarized
@@ -63,6 +68,18 @@ IDS = {"glass": "tank_glass", "water": "tank_water", "ceiling": "ceiling"}
 #: the walls a connection may cross: (axis, sign); the bottom never faces a light above the tank
 WALLS = ((1, 1.0), (0, 1.0), (0, -1.0), (2, 1.0), (2, -1.0))
 NEWTON_STEPS = 4
+#: events (scattering and interfaces) below which Russian roulette never culls a path whose
+#: throughput has not fallen; beyond, the survival probability is capped at 0.95 so that light
+#: trapped without absorption (in the glass walls) still ends
+RR_CAP_DEPTH = 256
+
+
+def rr_survival(dr, thr, depth, cap_depth: int = RR_CAP_DEPTH):
+    """Russian roulette's survival probability for a path of MIS-weighted throughput ``thr`` (times
+    eta^2, as ``volpath``) after ``depth`` events: thr itself where it is below 1 (the survivors
+    carry throughput 1 again), 1 where it is not, and at most 0.95 beyond ``cap_depth``. Unbiased for
+    any value in (0, 1]; the cap only has to make every path end."""
+    return dr.minimum(thr, dr.select(depth > cap_depth, 0.95, 1.0))
 
 
 def solve_layers(dr, h_w, h_g, h_a, rho, n_w, n_g, n_a, steps: int = NEWTON_STEPS):
@@ -260,6 +277,7 @@ def _class(variant: str):
             mi.SamplingIntegrator.__init__(self, props)
             self.max_depth = int(props.get("max_depth", -1))
             self.rr_depth = int(props.get("rr_depth", 5))
+            self.rr_cap_depth = int(props.get("rr_cap_depth", RR_CAP_DEPTH))
             self.n_w = float(props.get("water_ior", 1.333))
             self.n_g = float(props.get("glass_ior", 1.5))
             self.n_a = float(props.get("air_ior", 1.000277))
@@ -269,6 +287,8 @@ def _class(variant: str):
             self.conn = WallConnection(self.n_w, self.n_g, self.n_a)
             if self.max_depth < -1 or self.max_depth == 0:
                 raise ValueError(f"{PLUGIN}: max_depth must be -1 (unlimited) or >= 1")
+            if self.rr_cap_depth < 0:
+                raise ValueError(f"{PLUGIN}: rr_cap_depth must be >= 0")
 
         # -- the scene's tank -----------------------------------------------------------------
         def _tank(self, scene):
@@ -490,7 +510,7 @@ def _class(variant: str):
                 active &= dr.any(T[0, 0] != 0)          # a black surface ends the path
                 # Russian roulette on the MIS-weighted throughput, as volpath does (with eta^2)
                 thr = dr.max(UnpolSpec(T[0, 0])) / _mean4(r_u) * dr.square(eta)
-                q = dr.minimum(thr, 0.95)
+                q = rr_survival(dr, thr, depth, self.rr_cap_depth)
                 rr = active & (depth > self.rr_depth)
                 active &= ~rr | (rng.next_float32() < q)
                 T = dr.select(rr, T * dr.rcp(q), T)
