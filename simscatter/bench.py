@@ -69,16 +69,19 @@ def _ours(spec, material, dose_ml, seed, out):
     return t
 
 
+def _rel_noise(imgs: np.ndarray, mask: np.ndarray) -> float:
+    """Relative per-pixel noise of renders ``imgs`` (n >= 2, h, w) of one scene with different seeds:
+    the per-pixel standard deviation over them, root mean square over ``mask``, over its mean."""
+    return float(np.sqrt(imgs.var(axis=0, ddof=1)[mask].mean()) / max(imgs.mean(axis=0)[mask].mean(), 1e-12))
+
+
 def _noise(spec, material, dose_ml, sampler, spp):
-    """Relative per-pixel noise: std of the difference of two seeds / sqrt 2 / mean, on the object
-    and on the backdrop, for S0 at ``spp``."""
+    """:func:`_rel_noise` of S0 at ``spp`` from two seeds, on the object and on the backdrop."""
     shot = Shot(spec.with_overrides({"render.sampler": sampler}), material, "front", dose_ml)
     scene = shot.scene(albedo=False, spp=spp)
-    a = shot.render(scene, 11)[..., 0]
-    b = shot.render(scene, 12)[..., 0]
+    imgs = np.stack([shot.render(scene, seed)[..., 0] for seed in (11, 12)])
     mask = shot.trace(scene).mask
-    rel = lambda m: float(np.std((a - b)[m]) / np.sqrt(2) / max(a[m].mean(), 1e-12))
-    return rel(mask), rel(~mask)
+    return _rel_noise(imgs, mask), _rel_noise(imgs, ~mask)
 
 
 #: integrators compared by ``--integrator``: (label, render.integrator, simscatter_tank switches)
@@ -90,8 +93,7 @@ INTEGRATORS = (("volpath", "volpath", None),
 
 def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(11, 12, 13, 14)):
     """S0 renders of ``seeds`` after a warm-up render (kernel compiled): wall-clock and CPU seconds
-    per render, and per region (object, backdrop) the relative per-pixel noise (the per-pixel
-    standard deviation over the seeds, root mean square over the region, over the region's mean),
+    per render, and per region (object, backdrop) the relative per-pixel noise (:func:`_rel_noise`),
     the same from each disjoint pair of seeds (``*_pairs``: the measurement's own spread) and the
     region means. CPU seconds (every thread of the process) stay comparable when other work shares
     the machine; wall-clock seconds do not."""
@@ -104,14 +106,10 @@ def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(1
     imgs = np.stack([shot.render(scene, seed, spp)[..., 0] for seed in seeds])
     dt, dc = (time.perf_counter() - t0) / len(seeds), (time.process_time() - c0) / len(seeds)
     mask = shot.trace(scene).mask
-
-    def rel(x, m):
-        return float(np.sqrt(x.var(axis=0, ddof=1)[m].mean()) / max(x.mean(axis=0)[m].mean(), 1e-12))
-
     out = {"s": dt, "cpu_s": dc}
     for name, m in (("object", mask), ("backdrop", ~mask)):
-        out[name] = rel(imgs, m)
-        out[name + "_pairs"] = [rel(imgs[i:i + 2], m) for i in range(0, len(seeds) - 1, 2)]
+        out[name] = _rel_noise(imgs, m)
+        out[name + "_pairs"] = [_rel_noise(imgs[i:i + 2], m) for i in range(0, len(seeds) - 1, 2)]
         out["mean_" + name] = float(imgs.mean(axis=0)[m].mean())
     return out
 

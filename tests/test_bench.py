@@ -47,3 +47,17 @@ def test_denoise_bench_reports_both_images_per_region(capsys, variant):
     rmse = {(r[1], r[2]): float(r[4]) for r in rows}
     assert rmse[("backdrop", "denoised")] < rmse[("backdrop", "rendered")]
     assert "recorded in" not in out        # without --record the shipped measurement is left alone
+
+
+def test_rel_noise_recovers_a_known_noise():
+    """Renders = 2.0 + Gaussian noise of sigma 0.3 (0.15 relative) in one region, 0.6 in the other."""
+    import numpy as np
+    from simscatter.bench import _rel_noise
+    rng = np.random.default_rng(0)
+    mask = np.zeros((60, 80), bool)
+    mask[:, :40] = True
+    sigma = np.where(mask, 0.3, 0.6)
+    imgs = 2.0 + sigma * rng.standard_normal((4, 60, 80))
+    assert _rel_noise(imgs, mask) == pytest.approx(0.15, rel=0.03)
+    assert _rel_noise(imgs, ~mask) == pytest.approx(0.30, rel=0.03)
+    assert _rel_noise(imgs[:2], mask) == pytest.approx(0.15, rel=0.05)
