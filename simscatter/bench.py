@@ -91,27 +91,43 @@ INTEGRATORS = (("volpath", "volpath", None),
                ("tank", "tank", {}))
 
 
-def _integrator_run(spec, material, dose_ml, integrator, switches, spp, seeds=(11, 12, 13, 14)):
-    """S0 renders of ``seeds`` after a warm-up render (kernel compiled): wall-clock and CPU seconds
-    per render, and per region (object, backdrop) the relative per-pixel noise (:func:`_rel_noise`),
-    the same from each disjoint pair of seeds (``*_pairs``: the measurement's own spread) and the
-    region means. CPU seconds (every thread of the process) stay comparable when other work shares
-    the machine; wall-clock seconds do not."""
+def _integrator_runs(spec, material, dose_ml, integrators, spp, seeds=(11, 12, 13, 14)):
+    """S0 renders of ``seeds`` with each of ``integrators`` ((label, render.integrator, switches)),
+    after a warm-up render each (kernels compiled), taken in turns (seed by seed, every integrator
+    once) so that the machine's slow and fast spells fall on all of them alike. Per label: wall-clock
+    and CPU seconds per render, and per region (object, backdrop) the relative per-pixel noise
+    (:func:`_rel_noise`), the same from each disjoint pair of seeds (``*_pairs``: the measurement's
+    own spread) and the region means. CPU seconds (every thread of the process) stay comparable
+    when other work shares the machine; wall-clock seconds do not."""
     from .simulate import tank_integrator
-    shot = Shot(spec.with_overrides({"render.integrator": integrator}), material, "front", dose_ml)
-    extra = {"integrator": tank_integrator(shot.spec, switches)} if switches else None
-    scene = shot.scene(albedo=False, spp=spp, extra=extra)
-    shot.render(scene, 1, 1)
-    t0, c0 = time.perf_counter(), time.process_time()
-    imgs = np.stack([shot.render(scene, seed, spp)[..., 0] for seed in seeds])
-    dt, dc = (time.perf_counter() - t0) / len(seeds), (time.process_time() - c0) / len(seeds)
+    shots = {}
+    for label, integrator, switches in integrators:
+        shot = Shot(spec.with_overrides({"render.integrator": integrator}), material, "front", dose_ml)
+        extra = {"integrator": tank_integrator(shot.spec, switches)} if switches else None
+        scene = shot.scene(albedo=False, spp=spp, extra=extra)
+        shot.render(scene, 1, spp)
+        shots[label] = (shot, scene)
+    imgs = {label: [] for label in shots}
+    dt = dict.fromkeys(shots, 0.0)
+    dc = dict.fromkeys(shots, 0.0)
+    for seed in seeds:
+        for label, (shot, scene) in shots.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            imgs[label].append(shot.render(scene, seed, spp)[..., 0])
+            dt[label] += time.perf_counter() - t0
+            dc[label] += time.process_time() - c0
+    shot, scene = next(iter(shots.values()))
     mask = shot.trace(scene).mask
-    out = {"s": dt, "cpu_s": dc}
-    for name, m in (("object", mask), ("backdrop", ~mask)):
-        out[name] = _rel_noise(imgs, m)
-        out[name + "_pairs"] = [_rel_noise(imgs[i:i + 2], m) for i in range(0, len(seeds) - 1, 2)]
-        out["mean_" + name] = float(imgs.mean(axis=0)[m].mean())
-    return out
+    runs = {}
+    for label in shots:
+        im = np.stack(imgs[label])
+        out = {"s": dt[label] / len(seeds), "cpu_s": dc[label] / len(seeds)}
+        for name, m in (("object", mask), ("backdrop", ~mask)):
+            out[name] = _rel_noise(im, m)
+            out[name + "_pairs"] = [_rel_noise(im[i:i + 2], m) for i in range(0, len(seeds) - 1, 2)]
+            out["mean_" + name] = float(im.mean(axis=0)[m].mean())
+        runs[label] = out
+    return runs
 
 
 def _integrator_bench(args) -> None:
@@ -129,13 +145,12 @@ def _integrator_bench(args) -> None:
     print(f"{args.width}x{args.height}, {args.spp} spp ({spec.render.sampler}), default rig, "
           f"{spec.object.shape} ({material.name}), front view, camera noise off; noise = relative per-pixel "
           f"std of S0 over {len(seeds)} seeds; efficiency = 1 / (CPU time x variance), relative to volpath (CPU "
-          "seconds of the process, which stay comparable when other work shares the machine); in brackets the "
-          "efficiency from each disjoint pair of seeds alone\n")
+          "seconds of the process, which stay comparable when other work shares the machine; the integrators' renders "
+          "taken in turns, seed by seed); in brackets the efficiency from each disjoint pair of seeds alone\n")
     print("| dose ml | integrator | s per render | CPU s per render | M samples per CPU s | noise object | noise backdrop "
           "| efficiency object | efficiency backdrop | mean S0 object / backdrop |\n|---|---|---|---|---|---|---|---|---|---|")
     for dose in args.doses:
-        runs = {label: _integrator_run(spec, material, dose, integ, sw, args.spp, seeds)
-                for label, integ, sw in INTEGRATORS}
+        runs = _integrator_runs(spec, material, dose, INTEGRATORS, args.spp, seeds)
         ref = runs["volpath"]
         for label, r in runs.items():
             cells = []
