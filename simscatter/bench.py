@@ -93,7 +93,7 @@ INTEGRATORS = (("volpath", "volpath", None),
 
 def _integrator_runs(spec, material, dose_ml, integrators, spp, seeds=(11, 12, 13, 14)):
     """S0 renders of ``seeds`` with each of ``integrators`` ((label, render.integrator, switches)),
-    after a warm-up render each (kernels compiled), taken in turns (seed by seed, every integrator
+    after a warm-up render each at the full sample count, taken in turns (seed by seed, every integrator
     once) so that the machine's slow and fast spells fall on all of them alike. Per label: wall-clock
     and CPU seconds per render, and per region (object, backdrop) the relative per-pixel noise
     (:func:`_rel_noise`), the same from each disjoint pair of seeds (``*_pairs``: the measurement's
