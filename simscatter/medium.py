@@ -177,6 +177,28 @@ def coefficients(spec: SceneSpec, dose_ml: float, stock=None, scale: float | Non
         phase_model=model, phase_key=key)
 
 
+def phase_groups(spec: SceneSpec, doses_ml) -> list[list[float]]:
+    """The turbid doses [ml] grouped by the phase matrix they scatter with: the emulsion's
+    normalised Mie matrix depends on the dose only through the host index (water plus the stock's
+    ``host_index_offset`` times its fraction, rounded to 1e-5: :func:`simscatter.optics.emulsion.
+    host_index`), so with a zero offset (the Intralipid stocks) every dose is in one group, and a
+    milk's doses split where the rounded index changes. Doses of one group render exactly from
+    one set of paths (``simscatter_tank``'s dose series); clean water (0 ml) has no phase matrix
+    and groups with any of them. Order kept within and between groups."""
+    from .optics.emulsion import host_index
+    stock = stock_for(spec)
+    water = spec.water_volume_ml
+    wl = np.maximum(render_wavelengths_nm(spec.medium.wavelength_step_nm), OPTICS_MIN_NM)
+    groups: dict[bytes, list[float]] = {}
+    for d in doses_ml:
+        d = check_dose(spec, d)
+        if d <= 0:
+            continue
+        key = host_index(stock, d / (d + water), wl).tobytes()
+        groups.setdefault(key, []).append(d)
+    return list(groups.values())
+
+
 def dose_for_ntu(spec: SceneSpec, ntu: float) -> float:
     """The emulsion dose [ml] at which the scene's turbidity curve reads ``ntu`` (inverse of
     :func:`coefficients`' NTU, which increases with the dose)."""

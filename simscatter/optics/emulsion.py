@@ -194,6 +194,14 @@ def _check_angles(angle_deg) -> np.ndarray:
     return ang
 
 
+def host_index(stk: Stock, f_stock: float, wl: np.ndarray) -> np.ndarray:
+    """The particles' host medium: water (Daimon & Masumura 2007) plus the stock's
+    ``host_index_offset`` times its volume fraction ``f_stock`` in the tank, rounded to 1e-5. The
+    only dose-dependent input of the normalised scattering matrix: doses whose host index rounds to
+    the same values share one phase matrix exactly."""
+    return np.round(refractive_index_DaimonMasumura2007(wl) + f_stock * stk.host_index_offset, 5)
+
+
 def _compute(stk: Stock, f_stock: float, wl: np.ndarray, ang: np.ndarray, scale: float, route: str,
              n_quad: int | None, water: bool) -> dict:
     if route not in ("auto", "fit", "mie"):
@@ -202,8 +210,7 @@ def _compute(stk: Stock, f_stock: float, wl: np.ndarray, ang: np.ndarray, scale:
         raise ValueError(f"route = 'fit' but stock {stk.name!r} has no empirical fit; use 'mie' or 'auto'")
     use_fit = stk.fit is not None and route in ("auto", "fit")
     nq = stk.n_quad if n_quad is None else int(n_quad)
-    n_w = refractive_index_DaimonMasumura2007(wl)
-    n_host = np.round(n_w + f_stock * stk.host_index_offset, 5)
+    n_host = host_index(stk, f_stock, wl)
     dilution = f_stock * scale  # multiplies every per-stock quantity
     sig_s_mie = np.zeros(wl.size)
     sig_a_part = np.zeros(wl.size)

@@ -27,6 +27,18 @@ def render_stokes(scene, seed: int, spp: int | None = None) -> np.ndarray:
     return np.nan_to_num(s, nan=0.0, posinf=0.0, neginf=0.0)
 
 
+def render_dose_series(scene, seed: int, spp: int | None = None) -> np.ndarray:
+    """Render a dose series (``simscatter_tank`` with ``dose_count`` N inside ``simscatter_sensor``)
+    and return (N, H, W, 4) float64 grayscale S0..S3 per dose, in the order of the integrator's doses."""
+    import mitsuba as mi
+    img = np.array(mi.render(scene, seed=seed, spp=spp or 0), dtype=np.float64)
+    if img.ndim != 3 or img.shape[2] < 7 or (img.shape[2] - 3) % 4:
+        raise RuntimeError(f"unexpected film layout {img.shape}; expected RGB + S0..S3 per dose")
+    n = (img.shape[2] - 3) // 4
+    s = np.moveaxis(img[..., 3:].reshape(img.shape[0], img.shape[1], n, 4), 2, 0)
+    return np.nan_to_num(s, nan=0.0, posinf=0.0, neginf=0.0)
+
+
 def sample_count(scene) -> int:
     """Samples per pixel of the scene's sampler (a stratified sampler rounds spp to a square)."""
     return int(scene.sensors()[0].sampler().sample_count())

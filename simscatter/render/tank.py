@@ -127,6 +127,44 @@ def _mean4(x):
     return 0.25 * (x[0] + x[1] + x[2] + x[3])
 
 
+def _sum4(x):
+    return x[0] + x[1] + x[2] + x[3]
+
+
+def dose_log_factor(dr, n, L, log_sig, sig_t):
+    """log of sig^n exp(-sigma_t L) per wavelength, a path's free-flight factor after ``n``
+    scattering events and ``L`` [m] in the water: its density with sig = sigma_t, its contribution
+    with sig = sigma_s [1/m]. ``log_sig`` = log(sig), -inf where sig = 0 (the factor is then
+    exp(-sigma_t L) at n = 0 and 0 beyond)."""
+    return dr.select(n > 0, n * log_sig, 0.0) - sig_t * L
+
+
+def dose_mix(dr, n, L_f, doses, terms):
+    """The balance heuristic over (wavelength, dose) techniques, in log space.
+
+    ``doses``: per dose j, (log sigma_s, sigma_s, log sigma_t, sigma_t) at the path's four
+    wavelengths [1/m]; ``n``: scattering events; ``L_f`` [m]: the path's length in the water;
+    ``terms``: the sampling strategies the path could have come from, each (c, L): ``c`` per
+    wavelength k the product of its dose-independent densities over the hero's (direction ratios,
+    the connection's density), ``L`` its free-flight length in the water [m]. Returns per dose d the
+    spectrum W_d[k] = sigma_s(k, d)^n exp(-sigma_t(k, d) L_f) / mean_(k', j) sum_terms c[k'] F_k'j,
+    F_kj = sigma_t(k, j)^n exp(-sigma_t(k, j) L). Every factor is taken relative to the largest
+    log F, so (c_d / c_j)^n never overflows (n runs to hundreds); W_d <= 4 N / c[k] for the
+    technique (k, d) itself (bounded weights: a dose far from the hero's costs variance, not tails)."""
+    logs = [[dose_log_factor(dr, n, term[1], dose[2], dose[3]) for dose in doses] for term in terms]
+    m = None
+    for row in logs:
+        for lf in row:
+            mk = dr.maximum(dr.maximum(lf[0], lf[1]), dr.maximum(lf[2], lf[3]))
+            m = mk if m is None else dr.maximum(m, mk)
+    den = 0.0
+    for term, row in zip(terms, logs):
+        for lf in row:
+            den = den + _sum4(term[0] * dr.exp(lf - m))
+    inv = dr.select(den > 0, (4.0 * len(doses)) / den, 0.0)
+    return [dr.exp(dose_log_factor(dr, n, L_f, dose[0], dose[3]) - m) * inv for dose in doses]
+
+
 def _col0(M):
     """Column 0 of a Mueller matrix: its response to unpolarized light (the only light here)."""
     return [M[i, 0] for i in range(4)]
@@ -285,6 +323,21 @@ def _class(variant: str):
             self.wall_nee = bool(props.get("wall_nee", True))
             self.spectral_mis = bool(props.get("spectral_mis", True))
             self.conn = WallConnection(self.n_w, self.n_g, self.n_a)
+            # a dose series in one pass (dose_props): the water's sigma_t and albedo per dose on a
+            # regular wavelength grid, as device arrays (never literals in the kernel)
+            self.n_doses = int(props.get("dose_count", 0))
+            if self.n_doses:
+                self.dose_grid = (float(props["dose_wavelength_min_nm"]), float(props["dose_wavelength_step_nm"]),
+                                  int(props["dose_wavelength_count"]))
+                tables = []
+                for key in ("dose_sigma_t_per_m", "dose_albedo"):
+                    vals = [float(v) for v in str(props[key]).split(",")]
+                    if len(vals) != self.n_doses * self.dose_grid[2]:
+                        raise ValueError(f"{PLUGIN}: {key} needs dose_count x dose_wavelength_count values")
+                    tables.append(mi.Float(vals))
+                self.dose_sigma_t, self.dose_albedo = tables
+                if not self.spectral_mis:
+                    raise ValueError(f"{PLUGIN}: a dose series needs spectral_mis")
             if self.max_depth < -1 or self.max_depth == 0:
                 raise ValueError(f"{PLUGIN}: max_depth must be -1 (unlimited) or >= 1")
             if self.rr_cap_depth < 0:
@@ -307,11 +360,46 @@ def _class(variant: str):
                                      "render such scenes with volpath")
             return found
 
-        @dr.syntax
+        def _dose_coefficients(self, wl):
+            """Per dose of the series: (log sigma_s, sigma_s, log sigma_t, sigma_t) at the path's
+            wavelengths [1/m], linearly interpolated as Mitsuba's regular spectra are (sigma_s =
+            albedo x sigma_t, as the homogeneous medium computes it)."""
+            lo, step, count = self.dose_grid
+            x = dr.clip((wl - lo) / step, 0.0, count - 1.0)
+            i = mi.UnpolarizedSpectrum(dr.minimum(dr.floor(x), count - 2.0))
+            f = x - i
+            out = []
+            for d in range(self.n_doses):
+                vals = []
+                for table in (self.dose_sigma_t, self.dose_albedo):
+                    a, b = mi.UnpolarizedSpectrum(0.0), mi.UnpolarizedSpectrum(0.0)
+                    for k in range(4):
+                        idx = mi.UInt32(i[k]) + d * count
+                        a[k] = dr.gather(mi.Float, table, idx)
+                        b[k] = dr.gather(mi.Float, table, idx + 1)
+                    vals.append(a * (1.0 - f) + b * f)
+                st = dr.maximum(vals[0], 1e-12)
+                ss = vals[1] * vals[0]
+                out.append((dr.log(ss), ss, dr.log(st), st))
+            return out
+
         def sample(self, scene, sampler, ray_, medium=None, active=True):
+            if self.n_doses:
+                raise RuntimeError(f"{PLUGIN}: a dose series renders through simscatter_sensor (sample_doses)")
+            return self._trace(scene, sampler, ray_, active, None)
+
+        def sample_doses(self, scene, sampler, ray_, resp_w, active=True):
+            """Every dose of the series from one set of paths: per dose the four Stokes components,
+            each the sum over the path's wavelengths of ``resp_w`` [k] (the sensor's response weight)
+            times the dose's spectral Stokes value, in the frame of the camera ray."""
+            return self._trace(scene, sampler, ray_, active, resp_w)
+
+        @dr.syntax
+        def _trace(self, scene, sampler, ray_, active, resp_w):
             import drjit as dr      # dr.syntax recompiles this method without the closure
             import mitsuba as mi
             UnpolSpec = mi.UnpolarizedSpectrum
+            multi = resp_w is not None
             tank = self._tank(scene)
             conn = self.conn
             water, glass = tank["water"], tank["glass"]
@@ -332,6 +420,8 @@ def _class(variant: str):
             coeffs = med.get_scattering_coefficients(mei0, True)
             sig_s, sig_t = coeffs[0], coeffs[2]
             sig_t0 = dr.maximum(sig_t[0], 1e-12)
+            if dr.hint(multi, mode="scalar"):
+                doses = self._dose_coefficients(wl)
 
             # The path's own generator, seeded from the sampler: Mitsuba's stratified and
             # low-discrepancy samplers keep their dimension counter outside the symbolic loop, so
@@ -340,6 +430,14 @@ def _class(variant: str):
             seed_hi = mi.UInt64(mi.UInt32(sampler.next_1d() * 4294967295.0))
             seed_lo = mi.UInt64(mi.UInt32(sampler.next_1d() * 4294967295.0))
             rng = mi.PCG32(dr.width(ray.o.x), (seed_hi << 32) | seed_lo, dr.arange(mi.UInt64, dr.width(ray.o.x)))
+            if dr.hint(multi, mode="scalar"):
+                # the hero dose, stratified over the pixel's samples as the hero wavelength is; free
+                # flights are sampled with sigma_t of the hero wavelength at that dose
+                sig_t0 = doses[0][3][0]
+                if dr.hint(self.n_doses > 1, mode="scalar"):   # (one dose: the sampler's dimensions as without)
+                    hero = mi.UInt32(dr.minimum(sampler.next_1d() * self.n_doses, self.n_doses - 1))
+                    for d in range(1, self.n_doses):
+                        sig_t0 = dr.select(hero == d, doses[d][3][0], sig_t0)
             T = mi.Spectrum(1.0)                  # Mueller throughput f / p_hero
             r_u = UnpolSpec(1.0)                  # p_k / p_hero of the path so far
             r_l = UnpolSpec(0.0)                  # (p_k of the prefix) / p_hero, per unit connection pdf
@@ -355,6 +453,11 @@ def _class(variant: str):
             chain_ok = mi.Bool(False)
             chain_normal = mi.Vector3f(0.0)
             max_depth = self.max_depth if self.max_depth > 0 else 2**31 - 1
+            # a dose series: the free-flight factors live in (n_sc, len_w), not in T and r_u
+            n_sc = mi.Float(0.0)                  # medium scattering events so far
+            len_w = mi.Float(0.0)                 # path length in the water so far [m]
+            vert_len = mi.Float(0.0)              # len_w at the last vertex
+            acc = [mi.Float(0.0) for _ in range(4 * max(self.n_doses, 1))]   # Stokes per dose
 
             while dr.hint(active, label="simscatter_tank", max_iterations=-1):
                 si = scene.ray_intersect(ray, active)
@@ -371,9 +474,13 @@ def _class(variant: str):
                 w_fl = dr.select(scatter, sig_s * tr / (sig_t0 * tr0), ratio)
                 if not self.spectral_mis:   # volpath's weights: f / p_hero, no ratios
                     ratio = UnpolSpec(1.0)
-                T = dr.select(flight, _scale(T, w_fl), T)
-                r_u = dr.select(flight, r_u * ratio, r_u)
-                r_l = dr.select(flight & ~scatter, r_l / tr0, r_l)
+                if dr.hint(multi, mode="scalar"):
+                    n_sc = dr.select(scatter, n_sc + 1.0, n_sc)
+                    len_w = dr.select(flight, len_w + d_fl, len_w)
+                else:
+                    T = dr.select(flight, _scale(T, w_fl), T)
+                    r_u = dr.select(flight, r_u * ratio, r_u)
+                    r_l = dr.select(flight & ~scatter, r_l / tr0, r_l)
 
                 # --- emitters hit by the path (surfaces, the environment on a miss)
                 emitter = si.emitter(scene, surf)
@@ -389,11 +496,18 @@ def _class(variant: str):
                                        dr.square(si.t) * dr.rcp(dr.maximum(cos_y, 1e-12))) * p_area
                     use_mis = (wall_path | air_path) & (cos_y > 0) & use_nee
                     denom = dr.select(use_mis, r_u + r_l * p_conn, r_u)
+                    c_conn = dr.select(use_mis, r_l * p_conn, 0.0)
                 else:
                     denom = r_u
-                w_e = dr.select(has_e, dr.rcp(_mean4(denom)), 0.0)
-                e = [T[i, 0] * Le[0, 0] * w_e for i in range(4)]
-                L0, L1, L2, L3 = L0 + e[0], L1 + e[1], L2 + e[2], L3 + e[3]
+                    c_conn = UnpolSpec(0.0)
+                if dr.hint(multi, mode="scalar"):
+                    W = dose_mix(dr, n_sc, len_w, doses, [(r_u, len_w), (c_conn, vert_len)])
+                    e = [T[i, 0] * Le[0, 0] * resp_w for i in range(4)]
+                    acc = [acc[i] + dr.select(has_e, _sum4(e[i % 4] * W[i // 4]), 0.0) for i in range(len(acc))]
+                else:
+                    w_e = dr.select(has_e, dr.rcp(_mean4(denom)), 0.0)
+                    e = [T[i, 0] * Le[0, 0] * w_e for i in range(4)]
+                    L0, L1, L2, L3 = L0 + e[0], L1 + e[1], L2 + e[2], L3 + e[3]
 
                 surf &= si.is_valid()
                 bsdf = si.bsdf(ray)
@@ -456,14 +570,24 @@ def _class(variant: str):
                         f_s, p_s = bsdf.eval_pdf(ctx, si, wo_l, vis & smooth)
                         f_s = si.to_world_mueller(f_s, -wo_l, si.wi)
                         f_v = dr.select(scatter, M_ph, f_s)
-                        p_dir = dr.select(scatter, M_ph[0, 0], UnpolSpec(p_s)) * tr_c  # survival to the wall
-                        if not self.spectral_mis:
-                            p_dir = UnpolSpec(p_dir[0])
+                        p_dir = dr.select(scatter, M_ph[0, 0], UnpolSpec(p_s))
                         v = _matvec(T, _matvec(f_v, chain))
-                        den_c = _mean4(r_u * (pdf_m + p_dir))
-                        # (a black BSDF may report a NaN pdf: such lanes contribute nothing)
-                        w_c = dr.select(vis & (pdf_c > 0) & (den_c > 0), Le_y[0, 0] * tr_c * pdf_m / (pdf_c * den_c), 0.0)
-                        L0, L1, L2, L3 = L0 + v[0] * w_c, L1 + v[1] * w_c, L2 + v[2] * w_c, L3 + v[3] * w_c
+                        if dr.hint(multi, mode="scalar"):
+                            len_c = dr.select(in_water, dist_w, 0.0)
+                            W = dose_mix(dr, n_sc, len_w + len_c, doses,
+                                         [(r_u * pdf_m, len_w), (r_u * p_dir, len_w + len_c)])
+                            ok_c = vis & (pdf_c > 0) & dr.all(dr.isfinite(p_dir))
+                            w_c = dr.select(ok_c, Le_y[0, 0] * pdf_m / pdf_c * resp_w, 0.0)
+                            acc = [acc[i] + dr.select(ok_c, _sum4(v[i % 4] * w_c * W[i // 4]), 0.0)
+                                   for i in range(len(acc))]
+                        else:
+                            p_dir = p_dir * tr_c  # survival to the wall
+                            if not self.spectral_mis:
+                                p_dir = UnpolSpec(p_dir[0])
+                            den_c = _mean4(r_u * (pdf_m + p_dir))
+                            # (a black BSDF may report a NaN pdf: such lanes contribute nothing)
+                            w_c = dr.select(vis & (pdf_c > 0) & (den_c > 0), Le_y[0, 0] * tr_c * pdf_m / (pdf_c * den_c), 0.0)
+                            L0, L1, L2, L3 = L0 + v[0] * w_c, L1 + v[1] * w_c, L2 + v[2] * w_c, L3 + v[3] * w_c
 
                 # --- direction sampling: the phase function in the medium, the BSDF on surfaces
                 wo_p, w_p, pdf_p = phase.sample(pctx, mei, rng.next_float32(), mi.Point2f(rng.next_float32(), rng.next_float32()), scatter)
@@ -499,6 +623,7 @@ def _class(variant: str):
                 chain_ok = dr.select(vertex, True, chain_ok)
                 chain_n = dr.select(vertex, 0, chain_n)
                 vert_p = dr.select(vertex, P, vert_p)
+                vert_len = dr.select(vertex, len_w, vert_len)
                 vert_water = dr.select(vertex, in_water, vert_water)
                 has_vertex |= vertex
                 # the medium the path is in after a water-cube interface
@@ -509,7 +634,14 @@ def _class(variant: str):
                 active = (ok_p | (surf & (bs.pdf > 0))) & (depth < max_depth)
                 active &= dr.any(T[0, 0] != 0)          # a black surface ends the path
                 # Russian roulette on the MIS-weighted throughput, as volpath does (with eta^2)
-                thr = dr.max(UnpolSpec(T[0, 0])) / _mean4(r_u) * dr.square(eta)
+                if dr.hint(multi, mode="scalar"):   # on the dose-averaged throughput
+                    W = dose_mix(dr, n_sc, len_w, doses, [(r_u, len_w)])
+                    w_mean = W[0]
+                    for d in range(1, self.n_doses):
+                        w_mean = w_mean + W[d]
+                    thr = dr.max(UnpolSpec(T[0, 0]) * w_mean) / self.n_doses * dr.square(eta)
+                else:
+                    thr = dr.max(UnpolSpec(T[0, 0])) / _mean4(r_u) * dr.square(eta)
                 q = rr_survival(dr, thr, depth, self.rr_cap_depth)
                 rr = active & (depth > self.rr_depth)
                 active &= ~rr | (rng.next_float32() < q)
@@ -517,13 +649,13 @@ def _class(variant: str):
 
             out = dr.zeros(mi.Spectrum)
             out[0, 0], out[1, 0], out[2, 0], out[3, 0] = L0, L1, L2, L3
-            return out, mi.Bool(True), []
+            return (out, mi.Bool(True), []) if not multi else [acc[4 * d: 4 * d + 4] for d in range(self.n_doses)]
 
         def aov_names(self):
             return []
 
         def to_string(self):
-            return f"TankIntegrator[max_depth={self.max_depth}, wall_nee={self.wall_nee}]"
+            return f"TankIntegrator[max_depth={self.max_depth}, wall_nee={self.wall_nee}, doses={self.n_doses}]"
 
     return TankIntegrator
 
@@ -544,3 +676,24 @@ def integrator_dict(spec) -> dict:
     from .scene import AIR_IOR
     return {"type": PLUGIN, "max_depth": spec.render.max_depth, "water_ior": spec.tank.water_ior,
             "glass_ior": spec.tank.glass_ior, "air_ior": AIR_IOR}
+
+
+def dose_props(mediums) -> dict:
+    """The integrator's entries for a dose series rendered in one pass: the water's sigma_t [1/m]
+    and albedo of each :class:`simscatter.medium.MediumCoefficients` on their common regular
+    wavelength grid [nm]. The scene's own medium must carry the series' phase function (the same
+    for every dose: :func:`simscatter.medium.shared_phase`)."""
+    import numpy as np
+    grid = np.asarray(mediums[0].wavelength_nm, float)
+    if any(tuple(m.wavelength_nm) != tuple(mediums[0].wavelength_nm) for m in mediums):
+        raise ValueError("the doses of a pass must share one wavelength grid")
+    step = float(grid[1] - grid[0])
+    if len(grid) < 2 or not np.allclose(np.diff(grid), step):
+        raise ValueError("a dose series needs a regular wavelength grid of >= 2 points")
+
+    def flat(name):
+        return ", ".join(repr(float(v)) for m in mediums for v in np.asarray(getattr(m, name), float))
+    return {"dose_count": len(mediums), "dose_wavelength_min_nm": float(grid[0]), "dose_wavelength_step_nm": step,
+            "dose_wavelength_count": len(grid), "dose_sigma_t_per_m": flat("sigma_t_per_m"),
+            "dose_albedo": flat("albedo")}
+

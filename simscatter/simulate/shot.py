@@ -153,6 +153,32 @@ class Shot:
                           self.placed.world, spp=spp, extra=extra,
                           vertex_rgb=self.placed.vertex_rgb if albedo else None, object_emitter=emitter)
 
+    def series_scene(self, doses_ml, *, spp: int | None = None):
+        """One scene that renders every dose of ``doses_ml`` [ml] from one set of paths
+        (``simscatter_tank``'s dose series; :meth:`render_series` gives one Stokes image per dose).
+        The doses must share the phase matrix (:func:`simscatter.medium.phase_groups`) and hold
+        at least one turbid dose, whose medium gives the scene its phase function."""
+        from ..medium import phase_groups
+        from ..render.scene import build_scene, tank_integrator
+        from ..render.tank import dose_props
+        doses = [float(d) for d in doses_ml]
+        groups = phase_groups(self.spec, doses)
+        if len(groups) != 1:
+            raise SpecError(f"doses {doses} ml scatter with {len(groups)} different phase matrices "
+                            "(none turbid, or the stock's host index changes with the dose): render them in separate passes")
+        mediums = [coefficients(self.spec, d) for d in doses]
+        phase_medium = next(m for m in mediums if m.dose_ml > 0)
+        spec = self.render_spec
+        return build_scene(spec, self.material, phase_medium, self.placed.world, spp=spp,
+                           extra={"integrator": tank_integrator(spec, dose_props(mediums))},
+                           vertex_rgb=self.placed.vertex_rgb)
+
+    @staticmethod
+    def render_series(scene, seed: int, spp: int | None = None) -> np.ndarray:
+        """(doses, h, w, 4) grayscale Stokes S0..S3 of a :meth:`series_scene`, one image per dose."""
+        from ..render.stokes import render_dose_series
+        return render_dose_series(scene, seed, spp)
+
     @staticmethod
     def sample_count(scene) -> int:
         """The samples per pixel the scene's sampler takes (stratified rounds to a square)."""
