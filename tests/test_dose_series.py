@@ -1,0 +1,195 @@
+"""One pass, every dose: ``simscatter_tank``'s dose series (render/tank.py ``dose_mix``).
+
+The log-space mixture weights against direct float64 products up to 300 scattering events; a pass
+with one dose against today's single-dose render; white furnace and Beer-Lambert with several doses
+per pass; and each dose of a 10-60 ml pass against that dose's own render (3 standard errors, per
+pixel z-scores)."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from simscatter._paths import data_dir
+
+
+@pytest.fixture(scope="module")
+def mi_dr():
+    from simscatter.render import variant
+    info = variant.setup()
+    if info.variant.startswith("scalar"):
+        pytest.fail("the dose series needs a JIT variant (LLVM >= 16): see `simscatter info`")
+    import drjit as dr
+    import mitsuba as mi
+    return mi, dr
+
+
+def _direct(n, L_f, sig_s, sig_t, terms):
+    """W_d[k] of dose_mix as direct products in extended precision (x86 long double reaches 1e4932;
+    11.5^300 overflows float64): sig_s, sig_t (doses, 4) [1/m]; terms [(c (4,), L)]."""
+    sig_s, sig_t = np.asarray(sig_s, np.longdouble), np.asarray(sig_t, np.longdouble)
+    terms = [(np.asarray(c, np.longdouble), np.longdouble(L)) for c, L in terms]
+    N = sig_s.shape[0]
+    den = sum(np.sum(c[None, :] * sig_t ** n * np.exp(-sig_t * L)) for c, L in terms) / (4 * N)
+    return (sig_s ** n * np.exp(-sig_t * np.longdouble(L_f)) / den).astype(np.float64)
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 50, 120, 300])
+def test_log_space_weights_match_direct_products(mi_dr, n):
+    if np.finfo(np.longdouble).maxexp < 2000:
+        pytest.skip("needs an extended-precision long double for the reference products")
+    """(c_d / c_j)^n spans 1e-230 .. 1e230 here: float32 products overflow near n = 50, the
+    log-space weights match float64 products to 1e-4 wherever they are above 1e-30."""
+    from simscatter.render.tank import dose_mix
+    mi, dr = mi_dr
+    rng = np.random.default_rng(n)
+    conc = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])          # 10-60 ml
+    k_s = np.array([1.9, 1.4, 1.1, 0.8])                      # per wavelength, 1/m per unit
+    a_w = np.array([0.01, 0.05, 0.3, 2.6])
+    sig_s = conc[:, None] * k_s[None, :]
+    sig_t = sig_s + a_w[None, :] + 0.02 * conc[:, None]
+    assert (sig_t.max() / sig_t.min()) ** 300 > 1e38          # direct float32 would overflow
+    US = mi.UnpolarizedSpectrum
+    doses = [(dr.log(US(*map(float, s))), US(*map(float, s)), dr.log(US(*map(float, t))), US(*map(float, t)))
+             for s, t in zip(sig_s, sig_t)]
+    for L_f in (0.3, n / 4.0 + 0.2, 2.0 * n / sig_t.mean() + 0.1):   # the vertex 0.2 m before the end
+        L_v = L_f - 0.2
+        c1, c2 = rng.uniform(0.2, 3.0, 4), rng.uniform(0.0, 50.0, 4)
+        terms = [(US(*map(float, c1)), mi.Float(L_f)), (US(*map(float, c2)), mi.Float(L_v))]
+        W = dose_mix(dr, mi.Float(float(n)), mi.Float(L_f), doses, terms)
+        got = np.array([[np.array(w[k])[0] for k in range(4)] for w in W])
+        want = _direct(n, L_f, sig_s, sig_t, [(c1, L_f), (c2, L_v)])
+        assert np.all(np.isfinite(got))
+        big = want > 1e-30
+        assert big.sum() >= 1
+        np.testing.assert_allclose(got[big], want[big], rtol=1e-4)
+        assert np.all(got[~big] < 1e-28)
+
+
+def _quick(**overrides):
+    from simscatter.config import load_scene
+    return load_scene(data_dir("scenes") / "quick.toml").with_overrides(overrides)
+
+
+def test_one_dose_pass_equals_the_single_dose_render(mi_dr):
+    """The same paths (a one-dose pass draws no hero dose): equal to float rounding."""
+    from simscatter.materials import load_material
+    from simscatter.simulate import Shot
+    spec = _quick(**{"render.width_px": 32, "render.height_px": 27})
+    shot = Shot(spec, load_material(spec.object.material), "front", 30.0)
+    single = shot.render(shot.scene(spp=16), 5, 16)
+    series = shot.render_series(shot.series_scene([30.0], spp=16), 5, 16)
+    assert series.shape == (1,) + single.shape
+    close = np.isclose(series[0], single, rtol=1e-4, atol=1e-7)
+    assert close.mean() > 0.999, close.mean()
+    assert abs(series[0][..., 0].mean() / single[..., 0].mean() - 1) < 1e-4
+
+
+def _matched_tank(spec_over, mediums, spp):
+    """Index-matched walls, uniform environment of radiance 1, no object or backdrop, the series'
+    integrator over ``mediums``: the scene of the furnace and Beer-Lambert checks."""
+    from simscatter.materials import load_material
+    from simscatter.render.scene import AIR_IOR, BACKDROP_ID, load, scene_dict, tank_integrator
+    from simscatter.render.tank import dose_props
+    spec = _quick(**{"tank.glass_ior": AIR_IOR, "tank.water_ior": AIR_IOR, "lighting.radiance": 1.0,
+                     "lighting.ceiling_radiance": 0.0, "render.width_px": 24, "render.height_px": 20, **spec_over})
+    phase_medium = next(m for m in mediums if m.phase_table is not None)
+    d = scene_dict(spec, load_material(spec.object.material), phase_medium, spp=spp)
+    d.pop(BACKDROP_ID)
+    d["integrator"] = tank_integrator(spec, dose_props(mediums))
+    return spec, load(d)
+
+
+def _const_medium(base, sigma_t, albedo):
+    n = len(base.wavelength_nm)
+    return dataclasses.replace(base, sigma_t_per_m=(float(sigma_t),) * n,
+                               sigma_s_per_m=(float(sigma_t * albedo),) * n,
+                               sigma_a_per_m=(float(sigma_t * (1 - albedo)),) * n)
+
+
+def test_white_furnace_with_several_doses_per_pass(mi_dr):
+    """Non-absorbing water at sigma_t 2, 8 and 20 /m with the Mie phase matrix, in one pass:
+    S0 = 1 and S1 = S2 = 0 at every dose."""
+    from simscatter.medium import coefficients
+    from simscatter.render.stokes import render_dose_series
+    base = coefficients(_quick(), 60.0)
+    _, scene = _matched_tank({}, [_const_medium(base, s, 1.0) for s in (2.0, 8.0, 20.0)], 64)
+    s = render_dose_series(scene, seed=3, spp=64)
+    assert s.shape[0] == 3
+    for d in range(3):
+        assert s[d][..., 0].mean() == pytest.approx(1.0, rel=0.01), d
+        assert abs(s[d][..., 1].mean()) < 0.01 and abs(s[d][..., 2].mean()) < 0.01
+
+
+def test_beer_lambert_with_several_doses_per_pass(mi_dr):
+    """Purely absorbing water at sigma_t 1, 3 and 6 /m in one pass (with a scattering 30 ml dose
+    beside them): over the pixels that look through the water, the mean S0 of each dose is the mean
+    of exp(-sigma_t l), l the length of each pixel's central camera ray in the water box (2%)."""
+    from simscatter.medium import coefficients
+    from simscatter.render.stokes import render_dose_series
+    mi, dr = mi_dr
+    base = coefficients(_quick(), 30.0)
+    sig = np.array([1.0, 3.0, 6.0])
+    spec, scene = _matched_tank({}, [base] + [_const_medium(base, s, 0.0) for s in sig], 256)
+    s = render_dose_series(scene, seed=4, spp=256)[1:, ..., 0]
+    h, w = s.shape[1:]
+    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
+    ray, _ = scene.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(u.ravel(), v.ravel()), mi.Point2f(0.5, 0.5))
+    o, d = np.array(ray.o).T, np.array(ray.d).T
+    half = np.array([spec.tank.inner_width_m, spec.tank.inner_height_m, spec.tank.inner_depth_m]) / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (-half - o) / d, (half - o) / d
+    ell = np.clip(np.maximum(t1, t2).min(1) - np.minimum(t1, t2).max(1), 0, None)
+    ell = ell.reshape(h, w)
+    water = ell > 0.05
+    assert water.mean() > 0.5
+    for i in range(3):
+        assert s[i][water].mean() == pytest.approx(np.exp(-sig[i] * ell[water]).mean(), rel=0.02), sig[i]
+    assert np.all(s[:, ~water] > 0.99)
+
+
+@pytest.mark.slow
+def test_each_dose_of_a_pass_is_unbiased_against_its_own_render(mi_dr):
+    """Default rig (vase, resin, panel and room light), 32x27 px, doses 10-60 ml in one pass: each
+    dose's S0, S1, S2 means over the object, the backdrop and the frame within 3 standard errors of
+    that dose's own render, and the per-pixel z-scores of S0 spread about 1."""
+    from simscatter.config import load_scene
+    from simscatter.materials import load_material
+    from simscatter.simulate import Shot
+    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides({
+        "camera.noise": "off", "render.width_px": 32, "render.height_px": 27, "render.sampler": "independent"})
+    mat = load_material(spec.object.material)
+    doses = [10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
+    k, spp = 5, 48
+    shot = Shot(spec, mat, "front", 30.0)
+    scene = shot.series_scene(doses, spp=spp)
+    a = np.stack([shot.render_series(scene, seed, spp) for seed in range(10, 10 + k)], axis=1)  # (dose, seed, ...)
+    mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
+    assert 0.05 < mask.mean() < 0.5
+    for i, dose in enumerate(doses):
+        one = Shot(spec, mat, "front", dose)
+        sc = one.scene(spp=spp)
+        b = np.stack([one.render(sc, seed, spp) for seed in range(100, 100 + k)])
+        for region in (mask, ~mask, np.ones_like(mask)):
+            for c in range(3):
+                ma, mb = a[i][..., c].mean(0)[region], b[..., c].mean(0)[region]
+                va, vb = a[i][..., c].var(0, ddof=1)[region] / k, b[..., c].var(0, ddof=1)[region] / k
+                se = np.sqrt(va.sum() + vb.sum()) / region.sum()
+                assert abs(ma.mean() - mb.mean()) < 3 * se + 1e-6, (dose, c, ma.mean(), mb.mean(), se)
+        z = (a[i][..., 0].mean(0) - b[..., 0].mean(0)) / np.sqrt(
+            a[i][..., 0].var(0, ddof=1) / k + b[..., 0].var(0, ddof=1) / k)
+        spread = 1.4826 * np.median(np.abs(z - np.median(z)))
+        assert 0.7 < spread < 1.4, (dose, spread)
+
+
+def test_phase_groups(mi_dr):
+    """Intralipid (no host-index offset): every turbid dose in one group, clean water in none; a
+    milk's host index moves with the dose, so its doses split where the rounded index changes."""
+    from simscatter.medium import phase_groups
+    spec = _quick()
+    assert phase_groups(spec, [0, 10, 30, 60]) == [[10.0, 30.0, 60.0]]
+    milk = phase_groups(spec.with_overrides({"medium.stock": "whole_milk"}), [10, 20, 30, 40, 50, 60])
+    assert sum(len(g) for g in milk) == 6 and len(milk) >= 2
+    with pytest.raises(Exception, match="separate passes"):
+        from simscatter.materials import load_material
+        from simscatter.simulate import Shot
+        Shot(spec, load_material(spec.object.material), "front", 0.0).series_scene([0.0])
