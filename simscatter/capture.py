@@ -163,15 +163,57 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
 
     ``seed``: the render seed of both renders; the sensor noise is seeded from (seed, k, 1).
     ``progress``: a :class:`simscatter.progress.Progress` told when each stage starts (stderr only)."""
+    samples, ref = capture_series(spec, material, view, [dose_ml], ks=[k], seed=seed, label=label, spp=spp,
+                                  clean_reference=clean_reference, reference=reference, progress=progress)
+    return samples[0], ref
+
+
+def passes(spec: SceneSpec, doses_ml, per_pass: int = 0) -> list[list[float]]:
+    """The turbid doses of a series split into the passes that render them: doses sharing one phase
+    matrix (:func:`simscatter.medium.phase_groups`) go together, at most ``per_pass`` at a time
+    (0: no limit, 1: every dose its own render). Depends only on the list, never on what is done."""
+    from .medium import phase_groups
+    if per_pass < 0:
+        raise SpecError(f"doses per pass = {per_pass} must be >= 0 (0: all that share a phase matrix)")
+    out = []
+    for group in phase_groups(spec, doses_ml):
+        step = per_pass or len(group)
+        out += [group[i: i + step] for i in range(0, len(group), step)]
+    return out
+
+
+#: the sidecar's words on a shared pass (``series_pass``)
+SERIES_NOTE = ("these doses were rendered from one set of paths (simscatter_tank's dose series: each path "
+               "samples its free flights for one hero dose and every dose is weighted by the balance "
+               "heuristic over (wavelength, dose)); each dose is unbiased, but their render noise is "
+               "correlated: differences between doses are less noisy than each image")
+
+
+def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml, *,
+                   ks, seed: int, label: str | None = None, spp: int | None = None,
+                   clean_reference: bool = True, reference: Capture | None = None,
+                   progress=None) -> tuple[list[Capture], Capture | None]:
+    """Render the samples of several doses [ml] (named by ``ks``) of one object-view from ONE set of
+    paths, and their clean reference: (samples in the order of ``doses_ml``, clean or None, as
+    :func:`capture`). One dose renders exactly as :func:`capture` always has; several must share a
+    phase matrix (:func:`passes`) and be turbid, and their sidecars say so (``series_pass``)."""
     t = {}
     t0 = time.perf_counter()
     info = backend()
-    shot = Shot(spec, material, view, dose_ml)  # refuses an unknown view
+    doses = [float(d) for d in doses_ml]
+    ks = [int(k) for k in ks]
+    if not doses or len(ks) != len(doses):
+        raise ValueError("capture_series needs one k per dose")
+    multi = len(doses) > 1
+    if multi and min(doses) <= 0:
+        raise SpecError("a shared pass holds turbid doses only (clean water renders on its own)")
+    shot = Shot(spec, material, view, doses[0])  # refuses an unknown view
     if reference is not None and (reference.metadata.get("view") != view or reference.metadata.get("dose_index") != 0):
         raise ValueError(f"reference {reference.name} is not the clean (k = 0) capture of view '{view}'")
     placed = shot.placed
     obj = object_name(label or placed.label)
-    turbid, clean = shot.medium, shot.clean_medium
+    mediums = [shot.medium] + [Shot(spec, material, view, d).medium for d in doses[1:]]
+    clean = shot.clean_medium
     spp = spp or spec.render.spp
     render_spec = shot.render_spec
     t["scene_build"] = time.perf_counter() - t0
@@ -180,46 +222,47 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     size = f"{render_spec.width_px}x{render_spec.height_px} px, {spp} spp"
     clean_stokes = None
     t0 = time.perf_counter()
-    if dose_ml > 0 and clean_reference and reference is None:
+    if doses[0] > 0 and clean_reference and reference is None:
         note(f"rendering the clean-water reference ({size})")
         clean_stokes = render_clean(shot, seed, spp)
     t["clean_render"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    scene = shot.scene(spp=spp)
+    scene = shot.series_scene(doses, spp=spp) if multi else shot.scene(spp=spp)
     eff_spp = shot.sample_count(scene)
     t["scene_build"] += time.perf_counter() - t0
+    what = f"the {', '.join(f'{d:g}' for d in doses)} ml samples in one pass" if multi else f"the {doses[0]:g} ml sample"
     # turbid vs clean render: 9.2 s vs 3.3 s at 30 ml (BENCHMARKS.md, phase function cost), so ~3x
-    note(f"rendering the {dose_ml:g} ml sample ({size})",
-         eta_s=3.0 * t["clean_render"] if t["clean_render"] > 0 else None)
+    note(f"rendering {what} ({size})", eta_s=3.0 * t["clean_render"] if t["clean_render"] > 0 else None)
     t0 = time.perf_counter()
-    stokes = shot.render(scene, seed, eff_spp)
+    stokes_all = shot.render_series(scene, seed, eff_spp) if multi else shot.render(scene, seed, eff_spp)[None]
     t["stokes_render"] = time.perf_counter() - t0
 
-    note(f"sample rendered in {t['stokes_render']:.1f} s; tracing the ground truth" if reference is None
-         else f"sample rendered in {t['stokes_render']:.1f} s")
+    note(f"rendered in {t['stokes_render']:.1f} s; tracing the ground truth" if reference is None
+         else f"rendered in {t['stokes_render']:.1f} s")
     t0 = time.perf_counter()
     gt = reference.ground_truth if reference is not None else shot.trace(scene)
     t["ground_truth"] = time.perf_counter() - t0
+    del scene
     texture_meta = measure_texture(shot, gt)
     if spec.render.denoise != "off":
         note(f"denoising ({spec.render.denoise})")
         t0 = time.perf_counter()
-        stokes = denoise_stokes(stokes, spec.render.denoise)
+        stokes_all = np.stack([denoise_stokes(s, spec.render.denoise) for s in stokes_all])
         if clean_stokes is not None:
             clean_stokes = denoise_stokes(clean_stokes, spec.render.denoise)
         t["denoise"] = time.perf_counter() - t0
 
-    gain = exposure_gain(spec, stokes, clean_stokes, reference)
-    images, raw = develop(spec, stokes, gain, [seed, k, 1])
+    gain = exposure_gain(spec, stokes_all[0], clean_stokes, reference)
+    developed = [develop(spec, s, gain, [seed, k, 1]) for s, k in zip(stokes_all, ks)]
     if reference is not None:
         clean_images, clean_raw = reference.images, reference.raw
     else:
         clean_images, clean_raw = develop(spec, clean_stokes, gain, [seed, 0, 1]) if clean_stokes is not None \
-            else (images, raw)
+            else developed[0]
 
     sensor = sidecar.sensor_entry(spec, gain, (render_spec.width_px, render_spec.height_px),
-                                  camera.MOSAIC_ANGLES_DEG if raw is not None else None)
+                                  camera.MOSAIC_ANGLES_DEG if developed[0][1] is not None else None)
     common = dict(obj=obj, shot=shot, placed=placed, seed=seed, spp=eff_spp, variant=info.variant,
                   camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
                   texture=texture_meta, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info),
@@ -229,11 +272,17 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
         return sidecar.sample_sidecar(name=name, kk=kk, coeffs=coeffs, images=imgs,
                                       lighting_spectrum=spectrum_effect(spec, coeffs), **common)
 
-    name = f"{obj}_{view}_{k}"
-    sample = Capture(name, images, clean_images, gt, meta(name, turbid, k, images), t, raw, stokes.astype(np.float32))
+    samples = []
+    for coeffs, k, (images, raw), stokes in zip(mediums, ks, developed, stokes_all):
+        name = f"{obj}_{view}_{k}"
+        m = meta(name, coeffs, k, images)
+        if multi:
+            m["series_pass"] = {"doses_ml": doses, "k": ks, "seed": seed, "note": SERIES_NOTE}
+        samples.append(Capture(name, images, clean_images if doses[0] > 0 else images, gt, m, t, raw,
+                               stokes.astype(np.float32)))
     ref = None
     if clean_stokes is not None:
         name0 = f"{obj}_{view}_0"
         ref = Capture(name0, clean_images, clean_images, gt, meta(name0, clean, 0, clean_images), t, clean_raw,
                       clean_stokes.astype(np.float32))
-    return sample, ref
+    return samples, ref
