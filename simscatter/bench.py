@@ -164,6 +164,102 @@ def _integrator_bench(args) -> None:
     print()
 
 
+def _strip_sensor(shot: Shot, rows: int) -> dict:
+    """The scene's sensor with its film cropped to ``rows`` full-width rows through the frame's
+    centre: full pixel pitch at the cost of a small frame."""
+    from .render.scene import scene_dict
+    from .medium import coefficients as coeffs
+    sensor = scene_dict(shot.render_spec, shot.material, coeffs(shot.spec, 0.0))["sensor"]
+    film = dict(sensor["film"])
+    film.update(crop_offset_x=0, crop_offset_y=(film["height"] - rows) // 2, crop_width=film["width"], crop_height=rows)
+    return dict(sensor, film=film)
+
+
+def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
+    """A pass over ``doses`` and each dose's own render, warm-up first, then in turns seed by seed.
+    Returns (runs, mask): per label ("pass" and each dose) CPU and wall seconds per render and the
+    S0 images (seed, dose, h, w); ``rows``: a full-width strip of that many rows (full pixel pitch)."""
+    shot = Shot(spec, material, "front", doses[0])
+    mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
+    extra = None
+    if rows:
+        extra = {"sensor": _strip_sensor(shot, rows)}
+        top = (mask.shape[0] - rows) // 2
+        mask = mask[top: top + rows]
+    scenes = {"pass": (shot, shot.series_scene(doses, spp=spp, extra=extra))}
+    for d in doses:
+        one = Shot(spec, material, "front", d)
+        scenes[d] = (one, one.scene(spp=spp, extra=extra))
+    render = {"pass": lambda sc, seed: Shot.render_series(sc, seed, spp)[..., 0]}
+    for label, (sh, sc) in scenes.items():   # warm-up: kernels compiled and cached
+        render.get(label, lambda sc, seed: Shot.render(sc, seed, spp)[None, ..., 0])(sc, 1)
+    runs = {label: {"s": 0.0, "cpu_s": 0.0, "img": []} for label in scenes}
+    for seed in seeds:
+        for label, (sh, sc) in scenes.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            img = render.get(label, lambda sc, seed: Shot.render(sc, seed, spp)[None, ..., 0])(sc, seed)
+            runs[label]["s"] += (time.perf_counter() - t0) / len(seeds)
+            runs[label]["cpu_s"] += (time.process_time() - c0) / len(seeds)
+            runs[label]["img"].append(img)
+    for r in runs.values():
+        r["img"] = np.stack(r["img"])
+    return runs, mask
+
+
+def _series_table(runs, mask, doses) -> dict:
+    """Per dose and region the relative noise of the pass and of the dose's own render, and the
+    series efficiency = sum_d (t_d var_d) / (t_pass max_d var_pass,d) per region (variances of S0
+    relative to its mean: every dose counts alike)."""
+    p = runs["pass"]
+    out = {"rows": [], "efficiency": {}}
+    for name, m in (("object", mask), ("backdrop", ~mask)):
+        sep = sum(runs[d]["cpu_s"] * _rel_noise(runs[d]["img"][:, 0], m) ** 2 for d in doses)
+        worst = max(_rel_noise(p["img"][:, i], m) ** 2 for i in range(len(doses)))
+        out["efficiency"][name] = sep / (p["cpu_s"] * worst)
+    for i, d in enumerate(doses):
+        out["rows"].append({"dose_ml": d, "cpu_s": runs[d]["cpu_s"],
+                            **{f"{k}_{name}": _rel_noise(img, m) for name, m in (("object", mask), ("backdrop", ~mask))
+                               for k, img in (("pass", p["img"][:, i]), ("own", runs[d]["img"][:, 0]))},
+                            "mean_pass": float(p["img"][:, i].mean()), "mean_own": float(runs[d]["img"][:, 0].mean())})
+    out["pass_cpu_s"] = p["cpu_s"]
+    return out
+
+
+def _series_bench(args) -> None:
+    """``--series``: every turbid dose of an object-view from one pass against six renders."""
+    info = backend()
+    doses = args.series_doses
+    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides({"camera.noise": "off"})
+    material = load_material(spec.object.material)
+    seeds = tuple(range(11, 11 + args.seeds))
+    print(f"## Dose series in one pass ({info.variant}, {info.threads} threads)\n")
+    print(f"Default rig, {spec.object.shape} ({material.name}), front view, camera noise off, {args.spp} spp, "
+          f"doses {', '.join(f'{d:g}' for d in doses)} ml; noise = relative per-pixel std of S0 over {len(seeds)} seeds; "
+          "series efficiency = sum over doses of (CPU s x variance) of their own renders / (CPU s of the pass x "
+          "the worst dose's variance in it); renders in turns, seed by seed, after a warm-up each\n")
+    results = {}
+    frames = [("small", {"render.width_px": args.width, "render.height_px": args.height}, None)]
+    if args.strip_rows:
+        frames.append(("strip", {}, args.strip_rows))
+    for label, ovr, rows in frames:
+        sp = spec.with_overrides(ovr)
+        runs, mask = _series_runs(sp, material, doses, args.spp, seeds, rows)
+        tab = _series_table(runs, mask, doses)
+        results[label] = tab
+        size = f"{sp.width_px}x{rows} strip (full pixel pitch)" if rows else f"{sp.width_px}x{sp.height_px}"
+        print(f"### {size}: pass {tab['pass_cpu_s']:.2f} CPU s against {sum(r['cpu_s'] for r in tab['rows']):.2f} "
+              f"for the {len(doses)} renders; efficiency object {tab['efficiency']['object']:.2f}x, backdrop "
+              f"{tab['efficiency']['backdrop']:.2f}x\n")
+        print("| dose ml | own render CPU s | noise object own / pass | noise backdrop own / pass | mean S0 own / pass |\n"
+              "|---|---|---|---|---|")
+        for r in tab["rows"]:
+            print(f"| {r['dose_ml']:g} | {r['cpu_s']:.2f} | {r['own_object']:.3f} / {r['pass_object']:.3f} | "
+                  f"{r['own_backdrop']:.3f} / {r['pass_backdrop']:.3f} | {r['mean_own']:.4f} / {r['mean_pass']:.4f} |")
+        print()
+    e = results["small"]["efficiency"]
+    print(f"series efficiency: object {e['object']:.2f}x, backdrop {e['backdrop']:.2f}x")
+
+
 def _phase_cost_child(spec, material, dose_ml, seed, reps: int = 3) -> dict:
     """Seconds of a capture with the scene's phase model: after a warm-up, the fastest of ``reps``."""
     best = {}
@@ -364,6 +460,12 @@ def main(argv=None) -> None:
     ap.add_argument("--dose-ml", type=float, default=30.0)
     ap.add_argument("--phase-child", choices=("hg", "mie"), help=argparse.SUPPRESS)
     ap.add_argument("--sweep", action="store_true", help="the sweep benchmark instead (reuse, workers, full twin)")
+    ap.add_argument("--series", action="store_true",
+                    help="a dose series (10-60 ml, or --doses) from one pass against a render per dose")
+    ap.add_argument("--series-doses", type=lambda v: [float(x) for x in v.split(",")],
+                    default=[10.0, 20.0, 30.0, 40.0, 50.0, 60.0], help="--series: the turbid doses [ml] of the pass")
+    ap.add_argument("--strip-rows", type=int, default=0,
+                    help="--series: also a full-width strip of this many rows at full pixel pitch (1224 px wide)")
     ap.add_argument("--integrator", action="store_true",
                     help="the integrator benchmark instead (simscatter_tank vs volpath, --doses)")
     ap.add_argument("--doses", type=lambda v: [float(x) for x in v.split(",")], default=[0.0, 30.0, 60.0])
@@ -383,6 +485,9 @@ def main(argv=None) -> None:
         return
     if args.integrator:
         _integrator_bench(args)
+        return
+    if args.series:
+        _series_bench(args)
         return
     if args.denoise:
         _denoise_bench(args)

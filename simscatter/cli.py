@@ -96,8 +96,10 @@ def _positive_int(name: str, value: int | None) -> None:
 @click.option("--mesh", help="mesh file (OBJ/PLY/STL/GLB...) or a built-in shape name; default: the scene's")
 @click.option("--name", "label", help="object name in the sample name (default: from the mesh)")
 @click.option("--material", help="material preset name or TOML file; default: the scene's")
-@click.option("--dose-ml", type=float, default=None, help="emulsion dose [ml]; default: the scene's last level")
-@click.option("--index", "k", type=int, default=None, help="dose index k in the name (default: from the scene's levels)")
+@click.option("--dose-ml", "dose_text", default=None,
+              help="emulsion dose [ml], or several (10,30,60: rendered from one set of paths, one sample each); "
+                   "default: the scene's last level")
+@click.option("--index", "k", type=int, default=None, help="dose index k in the name (one dose only; default: from the scene's levels)")
 @click.option("--view", default="front", show_default=True, help="front, back, left, right or top")
 @click.option("--spp", type=int, help="samples per pixel")
 @click.option("--width", type=int, help="image width [px] (default: sensor width / 2)")
@@ -109,13 +111,14 @@ def _positive_int(name: str, value: int | None) -> None:
 @click.option("--separate", is_flag=True, help="also render the object's diffuse and specular reflection apart "
                                                "(.mat keys I_diffuse_render, I_specular_render; 3 more renders each)")
 @bad_input_is_exit_2
-def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, height, seed, out_dir, exr,
+def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, height, seed, out_dir, exr,
            separate) -> None:
-    """Render one sample (and its clean-water reference) in the MuS-Polar3D layout."""
+    """Render one sample (and its clean-water reference) in the MuS-Polar3D layout; several doses
+    of the same object-view render in one pass (one sample each, the clean reference once)."""
     import time
 
     from ._outdir import writing
-    from .capture import capture, dose_index
+    from .capture import capture_series, dose_index, passes
     from .config import load_scene
     from .materials import load_material
     from .medium import check_dose
@@ -131,12 +134,22 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
         overrides["object.material"] = material
     spec = spec.with_overrides(overrides)  # --seed lives in the spec (render.seed) from here on
     mat = load_material(spec.object.material)
-    if dose_ml is None:
-        dose_ml = spec.medium.dose_levels_ml[-1]
-    check_dose(spec, dose_ml)
+    try:   # (each dose is checked against the tank by check_dose below)
+        doses = [float(x) for x in dose_text.split(",")] if dose_text is not None else [spec.medium.dose_levels_ml[-1]]
+    except ValueError:
+        raise SpecError(f"--dose-ml = {dose_text!r} must be a number of ml or comma-separated numbers, e.g. 10,30,60") from None
+    if len(set(doses)) != len(doses):
+        raise SpecError(f"--dose-ml {dose_text}: each dose once")
+    if k is not None and len(doses) > 1:
+        raise SpecError("--index names one sample: give one --dose-ml with it")
+    for d in doses:
+        check_dose(spec, d)
     if view not in VIEWS:
         raise SpecError(f"--view = {view!r}; choose one of {', '.join(VIEWS)}")
-    kk = dose_index(spec, dose_ml, k)
+    ks = {d: dose_index(spec, d, k) for d in doses}
+    if len(set(ks.values())) != len(ks):
+        raise SpecError(f"--dose-ml {dose_text}: two doses would get the same name")
+    dose_ml = max(doses)
     out = Path(out_dir)
 
     from .capture import estimate
@@ -148,27 +161,38 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     t0 = time.perf_counter()
     with writing(out):  # the folder's lock (a sweep writing there refuses this); bad input leaves no folder
         prog = Progress("render")
-        sample, clean = capture(spec, mat, view, dose_ml, k=kk, seed=spec.render.seed, label=label, progress=prog)
+        seed_ = spec.render.seed
+        turbid = [d for d in doses if d > 0]
+        groups = passes(spec, turbid) if turbid else [[0.0]]
+        samples, clean = [], None
+        for group in groups:   # the first pass renders the clean reference, the others reuse it
+            caps, ref = capture_series(spec, mat, view, group, ks=[ks[d] for d in group], seed=seed_, label=label,
+                                       reference=clean, progress=prog)
+            clean = clean or ref
+            samples += caps
         if separate:
             from .sweep.worker import add_separation
-            for cap in (sample, clean):
+            for cap in samples + [clean]:
                 if cap is not None:
                     prog.note(f"rendering the diffuse/specular split of {cap.name}")
                     add_separation(cap, spec, mat, view)
         prog.note("writing")
         written = []
         t1 = time.perf_counter()
-        for cap in (clean, sample):  # the clean reference first: a turbid sample never lands without it
+        for cap in [clean] + samples:  # the clean reference first: a turbid sample never lands without it
             if cap is not None:
                 written += write_sample(out, cap, exr=exr)
         t_write = time.perf_counter() - t1
     for p in written:
         click.echo(str(p))
-    tm = sample.timings_s
-    click.echo(f"{sample.name}: {spec.width_px}x{spec.height_px}, {sample.metadata['spp']} spp, "
-               f"dose {dose_ml:g} ml, mask {sample.metadata['mask_fraction']:.1%} of the frame; "
-               f"build {tm['scene_build']:.2f} s, render {tm['stokes_render']:.2f} s + clean {tm['clean_render']:.2f} s, "
-               f"ground truth {tm['ground_truth']:.2f} s, write {t_write:.2f} s, total {time.perf_counter() - t0:.2f} s")
+    for sample in samples:
+        tm = sample.timings_s
+        shared = sample.metadata.get("series_pass")
+        click.echo(f"{sample.name}: {spec.width_px}x{spec.height_px}, {sample.metadata['spp']} spp, "
+                   f"dose {sample.metadata['dose_ml']:g} ml, mask {sample.metadata['mask_fraction']:.1%} of the frame; "
+                   + (f"one pass with {', '.join(f'{d:g}' for d in shared['doses_ml'])} ml; " if shared else "")
+                   + f"build {tm['scene_build']:.2f} s, render {tm['stokes_render']:.2f} s + clean {tm['clean_render']:.2f} s, "
+                   f"ground truth {tm['ground_truth']:.2f} s, write {t_write:.2f} s, total {time.perf_counter() - t0:.2f} s")
 
 
 def _parse_doses(text: str, option: str = "--doses") -> list[float]:
@@ -395,14 +419,17 @@ def _with_common(fn):
 @_with_common
 @click.option("--views", default="front,back,left,right,top", show_default=True, help="comma-separated views")
 @click.option("--doses", "doses_text", help="comma-separated doses [ml] starting at 0; default: the scene's levels")
-@click.option("--independent-doses", is_flag=True, help="a seed per dose instead of correlated sampling")
+@click.option("--independent-doses", is_flag=True, help="a seed and a render per dose instead of correlated "
+                                                        "sampling (implies --doses-per-pass 1)")
+@click.option("--doses-per-pass", type=int, default=None,
+              help="turbid doses of an object-view rendered from one set of paths [default: 0 = all; 1 = each its own]")
 @click.option("--exr", is_flag=True, help="also write MuS-Polar3D_EXR/<name>.exr per sample (Stokes S0-S3 before "
                                           "the sensor model, depth, normals)")
 @click.option("--separate", is_flag=True, help="also render each sample's diffuse and specular reflection apart "
                                                "(I_diffuse_render, I_specular_render; 3 more renders each)")
 @bad_input_is_exit_2
 def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
-          split_text, truth, views, doses_text, independent_doses, exr, separate) -> None:
+          split_text, truth, views, doses_text, independent_doses, doses_per_pass, exr, separate) -> None:
     """Every object x view x dose in the MuS-Polar3D layout, with split lists, manifest and README.
     Resumable: rerun the same command to finish an interrupted run. Exit 1 if some samples failed."""
     from .config import load_scene
@@ -416,16 +443,20 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
     ratios = parse_ratios(split_text)
     objects = parse_objects(objects_spec, spec.object.material)
     view_list = [v.strip() for v in views.split(",") if v.strip()]
+    if independent_doses and doses_per_pass not in (None, 1):
+        raise SpecError("--independent-doses renders each dose with its own seed: it needs --doses-per-pass 1")
+    per_pass = doses_per_pass if doses_per_pass is not None else (1 if independent_doses else 0)
     plan = plan_sweep(scene_path, objects, views=view_list, base_overrides=ovr,
                       global_seed=spec.with_overrides(ovr).render.seed, ratios=ratios,
-                      correlated=not independent_doses, truth=truth, exr=exr, separate=separate)
+                      correlated=not independent_doses, truth=truth, exr=exr, separate=separate,
+                      doses_per_pass=per_pass)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("sweep", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
                                    ("--views", ",".join(view_list)), ("--doses", doses_text), ("--spp", spp),
                                    ("--width", width), ("--height", height), ("--seed", seed),
                                    ("--split", split_text), ("--independent-doses", independent_doses or None),
                                    ("--truth", truth or None), ("--exr", exr or None),
-                                   ("--separate", separate or None),
+                                   ("--separate", separate or None), ("--doses-per-pass", doses_per_pass),
                                    ("--out", "DIR")])
     _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
 
@@ -435,9 +466,11 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
 @click.option("--count", type=int, required=True, help="number of turbid samples (each with its clean reference)")
 @click.option("--dose-range", "dose_range", default="5,60", show_default=True, help="lo,hi dose [ml], drawn uniformly")
 @click.option("--ntu-range", "ntu_range", help="lo,hi turbidity [NTU] drawn uniformly instead (the scene's turbidity curve)")
+@click.option("--doses-per-config", type=int, default=1, show_default=True,
+              help="turbid doses per drawn configuration, rendered from one set of paths (must divide --count)")
 @bad_input_is_exit_2
 def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
-             split_text, truth, count, dose_range, ntu_range) -> None:
+             split_text, truth, count, dose_range, ntu_range, doses_per_config) -> None:
     """A randomized pretraining set: material within its class ranges, view, pose, scale and offset,
     lighting, texture class and dose (or NTU) drawn per sample from the seed; same layout, parameters
     in the sidecars."""
@@ -458,10 +491,11 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
     plan = plan_pretrain(scene_path, parse_objects(objects_spec, spec.object.material), count=count,
                          base_overrides=ovr, global_seed=spec.with_overrides(ovr).render.seed,
                          dose_range_ml=tuple(lohi), ratios=parse_ratios(split_text), truth=truth,
-                         ntu_range=tuple(ntu_lohi) if ntu_lohi else None)
+                         ntu_range=tuple(ntu_lohi) if ntu_lohi else None, doses_per_config=doses_per_config)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("pretrain", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
-                                      ("--count", count), ("--dose-range", None if ntu_range else dose_range),
+                                      ("--count", count), ("--doses-per-config", doses_per_config if doses_per_config > 1 else None),
+                                      ("--dose-range", None if ntu_range else dose_range),
                                       ("--ntu-range", ntu_range), ("--spp", spp),
                                       ("--width", width), ("--height", height), ("--seed", seed),
                                       ("--split", split_text), ("--truth", truth or None), ("--out", "DIR")])

@@ -193,3 +193,85 @@ def test_phase_groups(mi_dr):
         from simscatter.materials import load_material
         from simscatter.simulate import Shot
         Shot(spec, load_material(spec.object.material), "front", 0.0).series_scene([0.0])
+
+
+# --- the commands ------------------------------------------------------------------------------
+
+TINY = ["--width", "16", "--height", "14", "--spp", "4"]
+
+
+def _cli(args):
+    from click.testing import CliRunner
+    from simscatter.cli import main
+    return CliRunner().invoke(main, args)
+
+
+def _sidecars(out):
+    import json
+    return {p.stem: json.loads(p.read_text()) for p in sorted((out / "MuS-Polar3D_Mat").glob("*.json"))}
+
+
+def test_render_several_doses_in_one_pass(mi_dr, tmp_path):
+    """``render --dose-ml 10,30,60``: one sample per dose from one pass, the clean reference once;
+    the sidecars name the pass, its doses and seed; each dose's image differs from the others."""
+    scene = str(data_dir("scenes") / "quick.toml")
+    r = _cli(["render", "--scene", scene, "--dose-ml", "10,30,60", "--seed", "7", "--out", str(tmp_path / "o")] + TINY)
+    assert r.exit_code == 0, r.output
+    cars = _sidecars(tmp_path / "o")
+    turbid = {n: m for n, m in cars.items() if m["dose_ml"] > 0}
+    assert len(cars) == 4 and len(turbid) == 3
+    assert sorted(m["dose_ml"] for m in turbid.values()) == [10.0, 30.0, 60.0]
+    for m in turbid.values():
+        assert m["series_pass"]["doses_ml"] == [10.0, 30.0, 60.0] and m["series_pass"]["seed"] == 7 and m["seed"] == 7
+        assert "correlated" in m["series_pass"]["note"]
+    assert "series_pass" not in next(m for m in cars.values() if m["dose_ml"] == 0)
+    import scipy.io
+    imgs = [scipy.io.loadmat(tmp_path / "o" / "MuS-Polar3D_Mat" / f"{n}.mat")["images"] for n in sorted(turbid)]
+    assert not np.array_equal(imgs[0], imgs[1]) and not np.array_equal(imgs[1], imgs[2])
+    bad = _cli(["render", "--scene", scene, "--dose-ml", "10,30", "--index", "2", "--out", str(tmp_path / "b")] + TINY)
+    assert bad.exit_code == 2 and "--index" in bad.output and not (tmp_path / "b").exists()
+
+
+def test_sweep_shares_a_pass_by_default_and_resumes_byte_identical(mi_dr, tmp_path):
+    """A sweep renders an object-view's turbid doses in one pass (``--doses-per-pass 1``: each its
+    own, as before); a deleted sample is rendered again with the same bytes (the whole pass reruns,
+    only the missing sample lands); ``--independent-doses`` refuses a shared pass."""
+    scene = str(data_dir("scenes") / "quick.toml")
+    base = ["sweep", "--scene", scene, "--objects", "sphere", "--views", "front", "--doses", "0,10,30"] + TINY
+    assert _cli(base + ["--out", str(tmp_path / "a")]).exit_code == 0
+    cars = _sidecars(tmp_path / "a")
+    shared = [m for m in cars.values() if "series_pass" in m]
+    assert len(shared) == 2 and all(m["series_pass"]["doses_ml"] == [10.0, 30.0] for m in shared)
+    assert _cli(base + ["--doses-per-pass", "1", "--out", str(tmp_path / "b")]).exit_code == 0
+    assert not any("series_pass" in m for m in _sidecars(tmp_path / "b").values())
+    mat = tmp_path / "a" / "MuS-Polar3D_Mat"
+    victim = sorted(n for n, m in cars.items() if m["dose_ml"] == 30.0)[0]
+    before = (mat / f"{victim}.mat").read_bytes()
+    (mat / f"{victim}.mat").unlink()
+    r = _cli(base + ["--out", str(tmp_path / "a")])
+    assert r.exit_code == 0 and "1 rendered by this run" in r.output, r.output
+    assert (mat / f"{victim}.mat").read_bytes() == before
+    bad = _cli(base + ["--independent-doses", "--doses-per-pass", "2", "--out", str(tmp_path / "c")])
+    assert bad.exit_code == 2 and "--doses-per-pass 1" in bad.output
+
+
+def test_pretrain_several_doses_per_configuration(mi_dr, tmp_path):
+    """``pretrain --count 4 --doses-per-config 2``: two drawn configurations, each a clean capture and
+    two doses (k = 1, 2 by increasing dose) from one pass; a count it does not divide is refused."""
+    scene = str(data_dir("scenes") / "quick.toml")
+    r = _cli(["pretrain", "--scene", scene, "--objects", "sphere", "--count", "4", "--doses-per-config", "2",
+              "--out", str(tmp_path / "p")] + TINY)
+    assert r.exit_code == 0, r.output
+    cars = _sidecars(tmp_path / "p")
+    assert len(cars) == 6
+    configs = {}
+    for m in cars.values():
+        configs.setdefault(m["object"], []).append(m)
+    assert len(configs) == 2
+    for ms in configs.values():
+        ms = sorted(ms, key=lambda m: m["dose_index"])
+        assert [m["dose_index"] for m in ms] == [0, 1, 2] and ms[0]["dose_ml"] == 0 < ms[1]["dose_ml"] < ms[2]["dose_ml"]
+        assert ms[1]["series_pass"]["doses_ml"] == [ms[1]["dose_ml"], ms[2]["dose_ml"]]
+    bad = _cli(["pretrain", "--scene", scene, "--objects", "sphere", "--count", "3", "--doses-per-config", "2",
+                "--out", str(tmp_path / "q")] + TINY)
+    assert bad.exit_code == 2 and "divide" in bad.output and not (tmp_path / "q").exists()

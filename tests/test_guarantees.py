@@ -367,7 +367,7 @@ def test_bad_input_to_render_leaves_no_out_folder(tmp_path, case):
     (["sweep", "--objects", "sphere", "--views", "front,front"], "each view once"),
     (["sweep", "--objects", "sphere", "--views", ","], "no views"),
     (["render", "--spp", "4.5"], "'--spp'"),
-    (["render", "--dose-ml", "abc"], "'--dose-ml'"),
+    (["render", "--dose-ml", "abc"], "--dose-ml = 'abc' must be a number"),
     (["sweep", "--objects", "sphere", "--spp", "x"], "'--spp'"),
 ])
 def test_input_errors_are_one_line_exit_2_nothing_written(tmp_path, args, needle):

@@ -153,7 +153,7 @@ class Shot:
                           self.placed.world, spp=spp, extra=extra,
                           vertex_rgb=self.placed.vertex_rgb if albedo else None, object_emitter=emitter)
 
-    def series_scene(self, doses_ml, *, spp: int | None = None):
+    def series_scene(self, doses_ml, *, spp: int | None = None, extra: dict | None = None):
         """One scene that renders every dose of ``doses_ml`` [ml] from one set of paths
         (``simscatter_tank``'s dose series; :meth:`render_series` gives one Stokes image per dose).
         The doses must share the phase matrix (:func:`simscatter.medium.phase_groups`) and hold
@@ -170,7 +170,7 @@ class Shot:
         phase_medium = next(m for m in mediums if m.dose_ml > 0)
         spec = self.render_spec
         return build_scene(spec, self.material, phase_medium, self.placed.world, spp=spp,
-                           extra={"integrator": tank_integrator(spec, dose_props(mediums))},
+                           extra=dict(extra or {}, integrator=tank_integrator(spec, dose_props(mediums))),
                            vertex_rgb=self.placed.vertex_rgb)
 
     @staticmethod

@@ -231,6 +231,9 @@ class Job:
     truth: bool = False                # also write the oracle's MuS-Polar3D_Truth/<name>.npz (k >= 1)
     exr: bool = False                  # also write MuS-Polar3D_EXR/<name>.exr (Stokes, depth, normals)
     separate: bool = False             # also render the diffuse/specular split (simscatter/separation.py)
+    #: turbid doses rendered from one set of paths (capture.passes): 0 = all that share a phase
+    #: matrix, 1 = each dose its own render (as before the dose series)
+    doses_per_pass: int = 1
 
     def spec(self) -> SceneSpec:
         return load_scene(self.scene_path).with_overrides(dict(self.overrides))
@@ -240,6 +243,8 @@ class Job:
         for key in ("exr", "separate"):  # absent when off: plans written before these options keep their fingerprint
             if not d[key]:
                 del d[key]
+        if d["doses_per_pass"] == 1:
+            del d["doses_per_pass"]
         return d
 
 
@@ -274,8 +279,11 @@ def _doses_ok(doses: list[float], spec: SceneSpec, what: str = "doses") -> None:
 
 def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str], base_overrides: dict,
                global_seed: int, ratios=(8, 1, 1), correlated: bool = True, truth: bool = False,
-               exr: bool = False, separate: bool = False) -> Plan:
-    """Every object x view x the scene's dose levels (after ``base_overrides``)."""
+               exr: bool = False, separate: bool = False, doses_per_pass: int = 0) -> Plan:
+    """Every object x view x the scene's dose levels (after ``base_overrides``). ``doses_per_pass``:
+    how many turbid doses of an object-view render from one set of paths (0: all of them)."""
+    if doses_per_pass < 0:
+        raise SpecError(f"--doses-per-pass = {doses_per_pass} must be >= 0 (0: all doses in one pass, 1: one each)")
     spec = load_scene(scene_path).with_overrides(base_overrides)
     doses = list(spec.medium.dose_levels_ml)
     _doses_ok(doses, spec)
@@ -305,9 +313,10 @@ def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str],
                      "clean_and_ground_truth": "rendered once per object-view and reused for every dose"}
             jobs.append(Job(f"{obj.name}_{view}", obj.name, view, str(Path(scene_path).resolve()),
                             tuple(sorted(ovr.items())), obj.material, (), samples,
-                            json.dumps(extra, sort_keys=True), truth, exr, separate))
+                            json.dumps(extra, sort_keys=True), truth, exr, separate, doses_per_pass))
     splits = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
     desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "views": views, "doses_ml": doses,
+            "doses_per_pass": doses_per_pass,
             "objects": [dataclasses.asdict(o) for o in objects], "ratios": list(ratios),
             "correlated_sampling": correlated}
     return Plan("sweep", jobs, objects, splits, global_seed, desc, plan_inputs(scene_path, spec, objects))
@@ -378,12 +387,17 @@ def _fits_in_memory(count: int) -> None:
 
 def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, base_overrides: dict,
                   global_seed: int, dose_range_ml=(5.0, 60.0), ratios=(8, 1, 1), truth: bool = False,
-                  ntu_range=None) -> Plan:
+                  ntu_range=None, doses_per_config: int = 1) -> Plan:
     """``count`` randomized samples (each with its clean reference), objects taken in turn; sample i's
     parameters come from its own generator (seed, "pretrain", i), so any subset regenerates alike.
-    ``ntu_range`` (lo, hi) draws the turbidity uniformly in NTU instead of the dose in ml."""
+    ``ntu_range`` (lo, hi) draws the turbidity uniformly in NTU instead of the dose in ml.
+    ``doses_per_config`` N > 1: count / N drawn configurations, each with N doses (drawn after its
+    other parameters, named k = 1..N by increasing dose) rendered from one set of paths, as the
+    real dataset holds every object at every dose."""
     if count < 1:
         raise SpecError(f"--count = {count} must be >= 1")
+    if doses_per_config < 1 or count % doses_per_config:
+        raise SpecError(f"--doses-per-config = {doses_per_config} must be >= 1 and divide --count = {count}")
     lo, hi = ntu_range or dose_range_ml
     what = "--ntu-range" if ntu_range else "--dose-range"
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
@@ -401,28 +415,35 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
     jobs, splits_of = [], {}
     materials = {o.material: load_material(o.material) for o in objects}  # read once, not per sample
     base_split = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
-    for i in range(count):
+    n_dose = doses_per_config
+    for i in range(count // n_dose):
         obj = objects[i % len(objects)]
         rng = rng_for(global_seed, "pretrain", i)
         mspec = materials[obj.material]
         ovr, params, view, dose = draw_pretrain(rng, spec, mspec, (lo, hi), to_dose)
+        doses = sorted({dose} | {float(to_dose(d) if to_dose else d) for d in rng.uniform(lo, hi, n_dose - 1)})
+        if len(doses) != n_dose:   # pragma: no cover - equal draws from a continuous range
+            raise SpecError(f"pretraining configuration {i} drew the same dose twice: use another --seed")
         name = object_name(f"{obj.name}{i:0{width}d}")
         seed = derive_seed(global_seed, name, view, 0)
         ovr_all = dict(base_overrides, **{"object.shape": obj.shape, "object.material": obj.material,
-                                          "medium.dose_levels_ml": [0.0, dose]}, **ovr)
-        samples = (SampleJob(f"{name}_{view}_0", 0, 0.0, seed), SampleJob(f"{name}_{view}_1", 1, dose, seed))
+                                          "medium.dose_levels_ml": [0.0] + doses}, **ovr)
+        samples = (SampleJob(f"{name}_{view}_0", 0, 0.0, seed),) + tuple(
+            SampleJob(f"{name}_{view}_{k}", k, d, seed) for k, d in enumerate(doses, start=1))
+        drawn = {"dose_ml": dose} if n_dose == 1 else {"doses_ml": doses}
         extra = {"mode": "pretrain", "index": i, "base_object": obj.name, "global_seed": global_seed,
-                 "seed_derivation": f"{SEED_DERIVATION}; object = this sample's name ({name}), k = 0 for both captures",
+                 "seed_derivation": f"{SEED_DERIVATION}; object = this sample's name ({name}), k = 0 for every capture",
                  "parameters_rng": "numpy default_rng(SeedSequence([global_seed, sha256('pretrain') words, i]))",
-                 "sampled": {"view": view, "dose_ml": dose, "scene_overrides": ovr, "material": params},
+                 "sampled": {"view": view, **drawn, "scene_overrides": ovr, "material": params},
                  "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()} | {("ntu" if ntu_range else "dose_ml"): [lo, hi]},
                  "correlated_sampling": True,
                  "clean_and_ground_truth": "the k = 0 capture, rendered once with the same seed and reused"}
         jobs.append(Job(f"{name}_{view}", name, view, str(Path(scene_path).resolve()),
                         tuple(sorted(ovr_all.items())), obj.material, tuple(sorted(params.items())),
-                        samples, json.dumps(extra, sort_keys=True), truth))
+                        samples, json.dumps(extra, sort_keys=True), truth, doses_per_pass=0 if n_dose > 1 else 1))
         splits_of[name] = base_split[obj.name]
     desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "count": count,
+            **({"doses_per_config": n_dose} if n_dose > 1 else {}),
             ("ntu_range" if ntu_range else "dose_range_ml"): [lo, hi], "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()},
             "objects": [dataclasses.asdict(o) for o in objects], "ratios": list(ratios),
             "split_by": "base object"}

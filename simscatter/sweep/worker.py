@@ -47,7 +47,7 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
     mesh fails this job's samples, not the sweep."""
     import numpy as np
 
-    from ..capture import capture
+    from ..capture import capture, capture_series, passes
     from ..materials import load_material
     from ..writers.mus_polar3d import write_sample
 
@@ -89,28 +89,48 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
             emit(_record(clean_s, "ok", time.perf_counter() - t0, files))
         except Exception as exc:
             emit(_record(clean_s, "failed", time.perf_counter() - t0, error=_error(exc)))
-    for s in job.samples[1:]:
-        if s.name in skip:
-            continue
+    by_dose = {s.dose_ml: s for s in job.samples[1:]}
+    try:
+        groups = passes(spec, list(by_dose), job.doses_per_pass)
+    except Exception as exc:
+        groups, err = [], _error(exc)
+        for s in job.samples[1:]:
+            if s.name not in skip:
+                emit(_record(s, "failed", time.perf_counter() - t0, error=err))
+    for group in groups:
+        members = [by_dose[d] for d in group]
+        if all(s.name in skip for s in members):
+            continue   # a pass renders whole (its bytes depend on its doses), and lands only what is missing
         t1 = time.perf_counter()
         try:
-            cap, _ = capture(spec, mat, job.view, s.dose_ml, k=s.k, seed=s.seed, label=job.object, reference=ref)
-            if cap.name != s.name:
-                raise RuntimeError(f"capture named the sample {cap.name}, the plan says {s.name}")
-            cap.metadata["sweep"] = dict(extra, seed=s.seed)
-            if not all(np.isfinite(a).all() for a in (cap.images, cap.clean_images)):
-                raise ValueError("non-finite image values")
-            if job.separate:
-                add_separation(cap, spec, mat, job.view)
-            written = write_sample(out, cap, exr=job.exr)
-            if job.truth:  # the oracle's t, t_object and B: three more renders (simulate/truth.py)
-                from ..descatter.truth import write_truth
-                from ..simulate.truth import compute_truth
-                maps = compute_truth(spec, mat, job.view, s.dose_ml, seed=s.seed, spp=cap.metadata["spp"],
-                                     gain=cap.metadata["sensor"]["gain_per_radiance"])
-                written.append(write_truth(out, s.name, maps))
-            files = digest_files(out, written)
-            emit(_record(s, "ok", time.perf_counter() - t1, files))
+            caps, _ = capture_series(spec, mat, job.view, group, ks=[s.k for s in members], seed=members[0].seed,
+                                     label=job.object, reference=ref)
         except Exception as exc:
-            emit(_record(s, "failed", time.perf_counter() - t1, error=_error(exc)))
+            err = _error(exc)
+            for s in members:
+                if s.name not in skip:
+                    emit(_record(s, "failed", time.perf_counter() - t1, error=err))
+            continue
+        for s, cap in zip(members, caps):
+            if s.name in skip:
+                continue
+            try:
+                if cap.name != s.name:
+                    raise RuntimeError(f"capture named the sample {cap.name}, the plan says {s.name}")
+                cap.metadata["sweep"] = dict(extra, seed=members[0].seed)
+                if not all(np.isfinite(a).all() for a in (cap.images, cap.clean_images)):
+                    raise ValueError("non-finite image values")
+                if job.separate:
+                    add_separation(cap, spec, mat, job.view)
+                written = write_sample(out, cap, exr=job.exr)
+                if job.truth:  # the oracle's t, t_object and B: three more renders (simulate/truth.py)
+                    from ..descatter.truth import write_truth
+                    from ..simulate.truth import compute_truth
+                    maps = compute_truth(spec, mat, job.view, s.dose_ml, seed=s.seed, spp=cap.metadata["spp"],
+                                         gain=cap.metadata["sensor"]["gain_per_radiance"])
+                    written.append(write_truth(out, s.name, maps))
+                files = digest_files(out, written)
+                emit(_record(s, "ok", (time.perf_counter() - t1) / len(members), files))
+            except Exception as exc:
+                emit(_record(s, "failed", time.perf_counter() - t1, error=_error(exc)))
     return records
