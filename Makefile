@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench
 	$(BIN)/python -m simscatter.bench --sweep
 	$(BIN)/python -m simscatter.bench --integrator --width 128 --height 107 --spp 64 --seeds 8
+	$(BIN)/python -m simscatter.bench --series --width 128 --height 107 --spp 64 --seeds 4 --strip-rows 16
 	$(BIN)/python -m simscatter.bench --denoise --width 128 --height 107 --spp 64 --record
 
 clean:

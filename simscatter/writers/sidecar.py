@@ -33,6 +33,9 @@ CONVENTIONS = {
                     "(unpolarized control)",
     "medium_spectra": "sigma_t and albedo on 360-830 nm in 10 nm steps; 360-370 nm reuse 380 nm",
     "mat_keys": _PRIOR_CONVENTIONS,  # AoLP, DoLP and the polarization priors (simscatter/priors.py)
+    "series_pass": "present when the sample's dose was rendered in one pass with other doses of the same "
+                   "object-view (simscatter_tank's dose series, docs/dose-series.md): doses_ml, k and the seed "
+                   "of the pass; each dose is unbiased, their render noise is correlated",
 }
 
 #: how ``sensor.noise_seed`` is derived (simscatter.capture's develop stage)
