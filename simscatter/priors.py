@@ -20,8 +20,8 @@ Polarization", ECCV 2020. Their exact definitions are not published; the ones he
   the image-plane direction has a 180-deg ambiguity that these priors leave to the network, as Ba et
   al. do). n = (sin t cos a, sin t sin a, cos t) with zenith t and azimuth a:
 
-  * ``Diffuse``: t inverts the diffuse DoP model rho_d(t; n_rel) (Atkinson & Hancock, IEEE TIP
-    15(6) 2006, Eq. 3; :func:`simscatter.descatter.sfp.rho_diffuse`), a = AoP (diffuse light is
+  * ``Diffuse``: t inverts the diffuse DoP model (:func:`rho_diffuse`, :func:`zenith_from_dop`),
+    a = AoP (diffuse light is
     polarized in the plane of emission); a DoP above the model's maximum gives t = 90 deg.
   * ``Specular1`` / ``Specular2``: the two zeniths of the specular DoP model
     rho_s(t; n) = 2 sin^2 t cos t sqrt(n^2 - sin^2 t) / (n^2 - sin^2 t - n^2 sin^2 t + 2 sin^4 t)
@@ -29,16 +29,51 @@ Polarization", ECCV 2020. Their exact definitions are not published; the ones he
     back to 0 at 90 deg: Specular1 below Brewster's angle, Specular2 above; a = AoP + 90 deg
     (specular light is polarized perpendicular to the plane of incidence), taken modulo 180 deg.
 
-  n_rel is the object's index relative to the water (material.ior / tank.water_ior).
+  n_rel is the object's index relative to the water (material.ior / tank.water_ior; :func:`relative_ior`).
+
+The two DoP models (Atkinson & Hancock, "Recovery of surface orientation from diffuse polarization",
+IEEE TIP 15(6) 2006, Eqs. 3 and 4), with n the RELATIVE index of the object to the medium it sits in
+(n_object / n_water underwater: 1.52 / 1.3347 = 1.139 for resin, where the diffuse DoP is ~5x weaker
+than in air):
+
+    rho_d(t; n) = (n - 1/n)^2 sin^2 t / (2 + 2 n^2 - (n + 1/n)^2 sin^2 t + 4 cos t sqrt(n^2 - sin^2 t))
+
+rises monotonically from 0 at t = 0 to its maximum at 90 deg, so it is inverted by interpolation on a
+fine table (a DoP above the maximum gives 90 deg); rho_s is given above. The shape-from-polarization
+predictor of the evaluation suite (:mod:`simscatter.descatter.sfp`) uses the same models.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from . import polar
-from .descatter.sfp import zenith_from_dop
-
 _TABLE = 8193
+DEFAULT_RELATIVE_IOR = 1.5 / 1.333  # when a sample has no sidecar: a typical resin/glaze in water
+
+
+def rho_diffuse(zenith_rad: np.ndarray, n: float) -> np.ndarray:
+    """Atkinson & Hancock's diffuse DoP for zenith angle(s) [rad] and relative index n."""
+    th = np.asarray(zenith_rad, np.float64)
+    s2 = np.sin(th) ** 2
+    num = (n - 1.0 / n) ** 2 * s2
+    den = 2.0 + 2.0 * n * n - (n + 1.0 / n) ** 2 * s2 + 4.0 * np.cos(th) * np.sqrt(n * n - s2)
+    return num / den
+
+
+def zenith_from_dop(dop: np.ndarray, n: float, samples: int = 4097) -> np.ndarray:
+    """Invert rho_d on [0, 90 deg]: zenith [rad] per DoP value (clipped to the model's range)."""
+    if not (np.isfinite(n) and n > 1.0):
+        raise ValueError(f"relative index n = {n} must be > 1 (diffuse polarization needs n != 1)")
+    th = np.linspace(0.0, 0.5 * np.pi, samples)
+    rho = rho_diffuse(th, n)
+    return np.interp(np.clip(np.asarray(dop, np.float64), 0.0, rho[-1]), rho, th)
+
+
+def relative_ior(sidecar: dict | None) -> float:
+    """n_object / n_water from a sample's sidecar (material.ior, scene.tank.water_ior)."""
+    if not sidecar:
+        return DEFAULT_RELATIVE_IOR
+    return float(sidecar["material"]["ior"]) / float(sidecar["scene"]["tank"]["water_ior"])
 
 
 def intensity_split(images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from simscatter import polar, priors
-from simscatter.descatter.sfp import rho_diffuse
+from simscatter.priors import rho_diffuse
 
 N_REL = 1.52 / 1.3347  # resin in water
 

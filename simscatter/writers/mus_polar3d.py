@@ -31,7 +31,6 @@ from PIL import Image
 
 from .. import polar, priors
 from .._atomic import staging_dir
-from ..descatter.sfp import relative_ior
 from . import exr as _exr
 
 if TYPE_CHECKING:  # the writer takes a capture's data; it does not run one
@@ -62,7 +61,7 @@ def mat_bytes(cap: Capture) -> bytes:
     imgs = cap.images.astype(np.float32)
     s = polar.stokes_from_images(imgs.astype(np.float64))
     iraw_d, iraw_s = priors.intensity_split(imgs)
-    diffuse, spec1, spec2 = priors.normal_priors(imgs, relative_ior(cap.metadata))
+    diffuse, spec1, spec2 = priors.normal_priors(imgs, priors.relative_ior(cap.metadata))
     aolp_rad = polar.aolp(s)
     arrays = {
         "images": imgs,
