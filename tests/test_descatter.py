@@ -8,12 +8,12 @@ import pytest
 import scipy.io
 from click.testing import CliRunner
 
-from simscatter import polar
+from simscatter import polar, priors
 from simscatter.cli import main
 from simscatter.descatter import methods as Me
 from simscatter.descatter import metrics as M
 from simscatter.descatter import sfp
-from simscatter.descatter.truth import TruthMaps, read_truth, truth_bytes, write_truth
+from simscatter.writers.truth import TruthMaps, read_truth, truth_bytes, write_truth
 
 # ------------------------------------------------------------------------------------------ metrics
 
@@ -150,12 +150,12 @@ def test_load_method_kinds_and_bad_names():
 
 def test_rho_d_matches_atkinson_hancock_and_inverts():
     # n = 1.5 in air at zenith 30/60/70/80 deg: Atkinson & Hancock 2006, Eq. 3 evaluated by hand
-    got = sfp.rho_diffuse(np.radians([30, 60, 70, 80]), 1.5)
+    got = priors.rho_diffuse(np.radians([30, 60, 70, 80]), 1.5)
     np.testing.assert_allclose(got, [0.017, 0.096, 0.155, 0.25], atol=0.004)
     th = np.radians(np.linspace(1, 89, 89))
     n_water = 1.52 / 1.3347
-    np.testing.assert_allclose(sfp.zenith_from_dop(sfp.rho_diffuse(th, n_water), n_water), th, atol=1e-4)
-    ratio = sfp.rho_diffuse(np.radians(60), n_water) / sfp.rho_diffuse(np.radians(60), 1.52)
+    np.testing.assert_allclose(priors.zenith_from_dop(priors.rho_diffuse(th, n_water), n_water), th, atol=1e-4)
+    ratio = priors.rho_diffuse(np.radians(60), n_water) / priors.rho_diffuse(np.radians(60), 1.52)
     assert 1 / 7 < ratio < 1 / 3  # "~5x weaker" underwater
 
 
@@ -168,7 +168,7 @@ def _hemisphere(h=41, w=41, n_rel=1.2):
     z = np.sqrt(np.clip(1 - x * x - y * y, 0, 1))
     n = np.where(mask[..., None], np.stack([x, y, z], axis=-1), 0.0)
     theta, az = np.arccos(np.clip(z, -1, 1)), np.arctan2(y, x)
-    rho = sfp.rho_diffuse(theta, n_rel)
+    rho = priors.rho_diffuse(theta, n_rel)
     s0 = 0.5 * np.ones((h, w))
     s = np.stack([s0, s0 * rho * np.cos(2 * az), s0 * rho * np.sin(2 * az)], axis=-1)
     return polar.four_angles(s), n, mask
@@ -182,7 +182,7 @@ def test_sfp_recovers_a_hemisphere_and_resolves_the_ambiguity_outwards():
     # the ambiguity the other way round would be badly wrong: the check is not vacuous
     flipped = n * np.array([-1, -1, 1])
     assert M.angular_error_deg(flipped, n_true)[mask].mean() > 30
-    assert sfp.relative_ior({"material": {"ior": 1.52}, "scene": {"tank": {"water_ior": 1.3347}}}) == pytest.approx(1.1388, abs=1e-4)
+    assert priors.relative_ior({"material": {"ior": 1.52}, "scene": {"tank": {"water_ior": 1.3347}}}) == pytest.approx(1.1388, abs=1e-4)
 
 
 # ------------------------------------------------------------------------------------------ evaluate
@@ -337,7 +337,7 @@ def test_truth_file_round_trip_is_deterministic(tmp_path):
 
 
 def test_oracle_inverts_the_image_model_with_the_object_transmission():
-    from simscatter.descatter.truth import oracle_restore
+    from simscatter.descatter.methods import oracle_restore
     rng = np.random.default_rng(4)
     J = rng.uniform(0.2, 0.6, (5, 6, 4))
     B = rng.uniform(0.0, 0.2, (5, 6, 4))

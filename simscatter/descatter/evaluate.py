@@ -30,7 +30,7 @@ from .._atomic import atomic_write, staging_dir
 from ..config import SpecError
 from . import metrics as M
 from .methods import Method, MethodSkipped, check_output
-from .truth import TRUTH_DIR, TruthMaps, read_truth, truth_path
+from ..writers.truth import TRUTH_DIR, TruthMaps, read_truth, truth_path
 
 MAT_DIR = "MuS-Polar3D_Mat"
 _NAME = re.compile(r"^(?P<object>[^_]+)_(?P<view>[^_]+)_(?P<k>\d+)$")

@@ -22,7 +22,7 @@ Built-ins (``BUILTINS``):
   2005: B_inf and the backscatter's DoP p_scat and AoP from object-free pixels
   (:func:`schechner_karpel_estimate`), then B = (I_par - I_perp) / p_scat, t = 1 - B / B_inf,
   J = (I - B) / t (:func:`schechner_karpel`).
-- ``oracle``: the simulator's truth, J = (I - B) / t_object inside the mask (``truth.py``): the true
+- ``oracle``: the simulator's truth, J = (I - B) / t_object inside the mask (:func:`oracle_restore`; the maps: ``simscatter/writers/truth.py``): the true
   backscatter B removed and the true transmission of the object's light undone, forward scattering
   included (with the direct transmission t alone, I - B > J t in this forward-scattering emulsion and
   the object comes out 1.2-1.5x too bright). It cannot undo the dimmer light reaching the object.
@@ -199,13 +199,27 @@ def multiscale_retinex(images: np.ndarray, sigmas_px=RETINEX_SIGMAS_PX, referenc
 
 def oracle(images: np.ndarray, meta: dict) -> np.ndarray:
     """J = (I - B) / t_object inside the mask from the simulator's truth maps, I - B off it, clipped
-    to [0, 1] (truth.oracle_restore)."""
+    to [0, 1] (:func:`oracle_restore`)."""
     tr = meta.get("truth")
     if tr is None:
         raise MethodSkipped("no truth file for this sample (MuS-Polar3D_Truth/<name>.npz; "
                             "simscatter evaluate --make-truth computes them from the sidecars)")
-    from .truth import oracle_restore
     return oracle_restore(images, tr, meta["mask"])
+
+
+def oracle_restore(images: np.ndarray, maps: TruthMaps, mask: np.ndarray, t_min: float = 1e-3) -> np.ndarray:
+    """(I - B) / t_object inside ``mask``, or (I - B) t_clean / t where the truth has no ``t_object``
+    (the direct transmission only: it over-brightens behind forward scattering); off the object
+    I - B: the true backscatter removed, the black backdrop's own transmission (not rendered) left
+    at 1. Clipped to [0, 1]."""
+    imgs = np.asarray(images, np.float64)
+    m = np.asarray(mask, bool) & maps.mask
+    if maps.t_object is not None:
+        gain = 1.0 / np.maximum(maps.t_object.astype(np.float64), t_min)
+    else:
+        gain = maps.t_clean / np.maximum(maps.t.astype(np.float64), t_min)
+    j = (imgs - maps.B) * np.where(m, gain, 1.0)[..., None]
+    return np.clip(j, 0.0, 1.0)
 
 
 class MethodSkipped(Exception):

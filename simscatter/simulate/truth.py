@@ -1,6 +1,6 @@
 """The oracle's truth of a sample, rendered: the maps t, t_clean, B and t_object that
-:mod:`simscatter.descatter.truth` defines (the image model and what each map means are in its
-docstring), holds, stores and applies; that module scores and renders nothing.
+:mod:`simscatter.writers.truth` defines (the image model and what each map means are in its
+docstring) and stores.
 
 Here: t and t_clean from the ground truth's water path and the sensor-weighted spectra; B from the
 same scene with the object a perfect absorber (noise off); t_object from two renders, turbid and
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..descatter.truth import TruthMaps, truth_path, write_truth
+from ..writers.truth import TruthMaps, truth_path, write_truth
 from ..spectra import relative_power
 from .shot import UNIT_GLOW, Shot, absorber, develop, to_output_size
 

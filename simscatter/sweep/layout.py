@@ -144,7 +144,7 @@ def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[s
               "paths the authors' training repositories read.",
               "- `MuS-Polar3D_3D/<Object>.obj`: each base object's mesh as used, normalised (metres).",
               "- `MuS-Polar3D_Truth/<name>.npz` (with `--truth`): the oracle's true direct transmission t, "
-              "the object light's transmission t_object and the backscatter B (simscatter/descatter/truth.py).",
+              "the object light's transmission t_object and the backscatter B (simscatter/writers/truth.py).",
               "- `manifest.csv`: per sample status, seed, split, sha256 of the .mat and of all its files, error.",
               "- `timings.csv`: seconds per sample (the only file that differs between identical runs, with "
               "the state folder `.simscatter/`).", "",

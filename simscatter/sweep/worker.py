@@ -104,7 +104,7 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
                 add_separation(cap, spec, mat, job.view)
             written = write_sample(out, cap, exr=job.exr)
             if job.truth:  # the oracle's t, t_object and B: three more renders (simulate/truth.py)
-                from ..descatter.truth import write_truth
+                from ..writers.truth import write_truth
                 from ..simulate.truth import compute_truth
                 maps = compute_truth(spec, mat, job.view, s.dose_ml, seed=s.seed, spp=cap.metadata["spp"],
                                      gain=cap.metadata["sensor"]["gain_per_radiance"])

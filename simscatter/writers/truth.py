@@ -1,6 +1,7 @@
-"""The oracle's truth maps as stored and scored: the true direct transmission t and backscatter B of a
-sample. They are computed by :mod:`simscatter.simulate.truth` (renders); this module only holds
-them, reads and writes the file, and applies them (:func:`oracle_restore`).
+"""The oracle's truth maps and their file: the true direct transmission t and backscatter B of a
+sample. They are computed by :mod:`simscatter.simulate.truth` (renders) and applied by the
+evaluation's ``oracle`` method (:func:`simscatter.descatter.methods.oracle_restore`); this module
+holds them and reads and writes the file.
 
 Image model (Schechner & Karpel 2005): I_t = J_t t + B_t per polarizer angle t.
 
@@ -82,18 +83,3 @@ def read_truth(path: str | Path) -> TruthMaps:
     with np.load(path, allow_pickle=False) as z:
         return TruthMaps(t=z["t"], t_clean=z["t_clean"], B=z["B"], mask=z["mask"].astype(bool),
                          t_object=z["t_object"] if "t_object" in z.files else None)
-
-
-def oracle_restore(images: np.ndarray, maps: TruthMaps, mask: np.ndarray, t_min: float = 1e-3) -> np.ndarray:
-    """(I - B) / t_object inside ``mask``, or (I - B) t_clean / t where the truth has no ``t_object``
-    (the direct transmission only: it over-brightens behind forward scattering); off the object
-    I - B: the true backscatter removed, the black backdrop's own transmission (not rendered) left
-    at 1. Clipped to [0, 1]."""
-    imgs = np.asarray(images, np.float64)
-    m = np.asarray(mask, bool) & maps.mask
-    if maps.t_object is not None:
-        gain = 1.0 / np.maximum(maps.t_object.astype(np.float64), t_min)
-    else:
-        gain = maps.t_clean / np.maximum(maps.t.astype(np.float64), t_min)
-    j = (imgs - maps.B) * np.where(m, gain, 1.0)[..., None]
-    return np.clip(j, 0.0, 1.0)
