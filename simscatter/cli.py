@@ -150,7 +150,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
         prog = Progress("render")
         sample, clean = capture(spec, mat, view, dose_ml, k=kk, seed=spec.render.seed, label=label, progress=prog)
         if separate:
-            from .sweep.worker import add_separation
+            from .separation import add_separation
             for cap in (sample, clean):
                 if cap is not None:
                     prog.note(f"rendering the diffuse/specular split of {cap.name}")

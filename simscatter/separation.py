@@ -60,3 +60,12 @@ def compute_separation(spec, material, view: str, dose_ml: float, *, seed: int, 
         imgs, _ = develop(quiet, stokes[name] - stokes["absorber"], gain, None)
         out[key] = imgs.astype(np.float32)
     return out
+
+
+def add_separation(cap, spec, material, view: str) -> None:
+    """Render the sample's diffuse/specular split into ``cap`` (three more renders) and say so in its
+    sidecar (``separation``)."""
+    m = cap.metadata
+    cap.separation = compute_separation(spec, material, view, m["dose_ml"], seed=m["seed"], spp=m["spp"],
+                                        gain=m["sensor"]["gain_per_radiance"])
+    m["separation"] = {"keys": CONVENTIONS, "module": "simscatter/separation.py"}

@@ -8,6 +8,7 @@ import os
 import time
 from pathlib import Path
 
+from ..separation import add_separation
 from ..simulate import set_threads
 from .plan import Job
 from .state import file_sha256
@@ -30,15 +31,6 @@ def _record(s, status: str, seconds: float, files=None, error: str = "") -> dict
 def _error(exc: BaseException) -> str:
     msg = f"{type(exc).__name__}: {exc}".replace("\n", " ").strip()
     return msg[:500]
-
-
-def add_separation(cap, spec, mat, view: str) -> None:
-    """Render the sample's diffuse/specular split into ``cap`` (three more renders)."""
-    from ..separation import CONVENTIONS, compute_separation
-    m = cap.metadata
-    cap.separation = compute_separation(spec, mat, view, m["dose_ml"], seed=m["seed"], spp=m["spp"],
-                                        gain=m["sensor"]["gain_per_radiance"])
-    m["separation"] = {"keys": CONVENTIONS, "module": "simscatter/separation.py"}
 
 
 def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_sample=None) -> list[dict]:
