@@ -8,6 +8,7 @@ water and the same seed; the ground truth (identical for both) is traced once.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import re
 import time
@@ -20,19 +21,9 @@ from .config import SceneSpec, SpecError
 from .denoise import denoise_stokes, sidecar_entry as denoise_entry
 from .materials import MaterialSpec
 from .medium import MediumCoefficients
-from .simulate import (  # noqa: F401 (ObjectInTank, object_in_tank, rendered_spec: re-exported)
-    GroundTruth,
-    ObjectInTank,
-    Shot,
-    backend,
-    develop,
-    object_in_tank,
-    rendered_spec,
-    scene_response,
-)
+from .simulate import GroundTruth, Shot, backend, develop, scene_response
 from .simulate.shot import LUMINANCE
 from .writers import sidecar
-from .writers.sidecar import CONVENTIONS  # noqa: F401 (re-exported: the sidecar's conventions text)
 
 
 @dataclass
@@ -105,6 +96,16 @@ def _no_note(*args, **kwargs) -> None:
     pass
 
 
+@contextlib.contextmanager
+def _stage(timings_s: dict, key: str):
+    """Add the wall time [s] of the block to ``timings_s[key]`` (a capture's ``timings_s``)."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings_s[key] = timings_s.get(key, 0.0) + time.perf_counter() - t0
+
+
 def mesh_sha256(mesh) -> str:
     """sha256 of the normalised mesh's vertices (float64) and faces (int64)."""
     return hashlib.sha256(np.ascontiguousarray(mesh.vertices, np.float64).tobytes()
@@ -148,6 +149,19 @@ def exposure_gain(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray 
         raise SpecError(f"camera.exposure = auto: {exc}") from None
 
 
+def develop_images(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray | None, gain: float,
+                   seed: int, k: int, reference: Capture | None):
+    """Stage: the camera model on the sample's and the clean render (noise seeded from (seed, k, 1) and
+    (seed, 0, 1)): (images, raw, clean_images, clean_raw). Without a clean render the sample is its
+    own reference, or the reference capture's images are reused."""
+    images, raw = develop(spec, stokes, gain, [seed, k, 1])
+    if reference is not None:
+        return images, raw, reference.images, reference.raw
+    if clean_stokes is None:
+        return images, raw, images, raw
+    return (images, raw) + tuple(develop(spec, clean_stokes, gain, [seed, 0, 1]))
+
+
 def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, *,
             k: int, seed: int, label: str | None = None, spp: int | None = None,
             clean_reference: bool = True, reference: Capture | None = None,
@@ -163,60 +177,45 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
 
     ``seed``: the render seed of both renders; the sensor noise is seeded from (seed, k, 1).
     ``progress``: a :class:`simscatter.progress.Progress` told when each stage starts (stderr only)."""
-    t = {}
-    t0 = time.perf_counter()
-    info = backend()
-    shot = Shot(spec, material, view, dose_ml)  # refuses an unknown view
-    if reference is not None and (reference.metadata.get("view") != view or reference.metadata.get("dose_index") != 0):
-        raise ValueError(f"reference {reference.name} is not the clean (k = 0) capture of view '{view}'")
-    placed = shot.placed
-    obj = object_name(label or placed.label)
-    turbid, clean = shot.medium, shot.clean_medium
-    spp = spp or spec.render.spp
-    render_spec = shot.render_spec
-    t["scene_build"] = time.perf_counter() - t0
-
+    t = dict.fromkeys(("scene_build", "clean_render", "stokes_render", "ground_truth"), 0.0)
     note = progress.note if progress is not None else _no_note
+    with _stage(t, "scene_build"):
+        info = backend()
+        shot = Shot(spec, material, view, dose_ml)  # refuses an unknown view
+        if reference is not None and (reference.metadata.get("view") != view
+                                      or reference.metadata.get("dose_index") != 0):
+            raise ValueError(f"reference {reference.name} is not the clean (k = 0) capture of view '{view}'")
+        placed = shot.placed
+        obj = object_name(label or placed.label)
+        spp = spp or spec.render.spp
+        render_spec = shot.render_spec
     size = f"{render_spec.width_px}x{render_spec.height_px} px, {spp} spp"
     clean_stokes = None
-    t0 = time.perf_counter()
-    if dose_ml > 0 and clean_reference and reference is None:
-        note(f"rendering the clean-water reference ({size})")
-        clean_stokes = render_clean(shot, seed, spp)
-    t["clean_render"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    scene = shot.scene(spp=spp)
-    eff_spp = shot.sample_count(scene)
-    t["scene_build"] += time.perf_counter() - t0
+    with _stage(t, "clean_render"):
+        if dose_ml > 0 and clean_reference and reference is None:
+            note(f"rendering the clean-water reference ({size})")
+            clean_stokes = render_clean(shot, seed, spp)
+    with _stage(t, "scene_build"):
+        scene = shot.scene(spp=spp)
+        eff_spp = shot.sample_count(scene)
     # turbid vs clean render: 9.2 s vs 3.3 s at 30 ml (BENCHMARKS.md, phase function cost), so ~3x
     note(f"rendering the {dose_ml:g} ml sample ({size})",
          eta_s=3.0 * t["clean_render"] if t["clean_render"] > 0 else None)
-    t0 = time.perf_counter()
-    stokes = shot.render(scene, seed, eff_spp)
-    t["stokes_render"] = time.perf_counter() - t0
-
+    with _stage(t, "stokes_render"):
+        stokes = shot.render(scene, seed, eff_spp)
     note(f"sample rendered in {t['stokes_render']:.1f} s; tracing the ground truth" if reference is None
          else f"sample rendered in {t['stokes_render']:.1f} s")
-    t0 = time.perf_counter()
-    gt = reference.ground_truth if reference is not None else shot.trace(scene)
-    t["ground_truth"] = time.perf_counter() - t0
+    with _stage(t, "ground_truth"):
+        gt = reference.ground_truth if reference is not None else shot.trace(scene)
     texture_meta = measure_texture(shot, gt)
     if spec.render.denoise != "off":
         note(f"denoising ({spec.render.denoise})")
-        t0 = time.perf_counter()
-        stokes = denoise_stokes(stokes, spec.render.denoise)
-        if clean_stokes is not None:
-            clean_stokes = denoise_stokes(clean_stokes, spec.render.denoise)
-        t["denoise"] = time.perf_counter() - t0
-
+        with _stage(t, "denoise"):
+            stokes = denoise_stokes(stokes, spec.render.denoise)
+            if clean_stokes is not None:
+                clean_stokes = denoise_stokes(clean_stokes, spec.render.denoise)
     gain = exposure_gain(spec, stokes, clean_stokes, reference)
-    images, raw = develop(spec, stokes, gain, [seed, k, 1])
-    if reference is not None:
-        clean_images, clean_raw = reference.images, reference.raw
-    else:
-        clean_images, clean_raw = develop(spec, clean_stokes, gain, [seed, 0, 1]) if clean_stokes is not None \
-            else (images, raw)
+    images, raw, clean_images, clean_raw = develop_images(spec, stokes, clean_stokes, gain, seed, k, reference)
 
     sensor = sidecar.sensor_entry(spec, gain, (render_spec.width_px, render_spec.height_px),
                                   camera.MOSAIC_ANGLES_DEG if raw is not None else None)
@@ -230,10 +229,11 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
                                       lighting_spectrum=spectrum_effect(spec, coeffs), **common)
 
     name = f"{obj}_{view}_{k}"
-    sample = Capture(name, images, clean_images, gt, meta(name, turbid, k, images), t, raw, stokes.astype(np.float32))
+    sample = Capture(name, images, clean_images, gt, meta(name, shot.medium, k, images), t, raw,
+                     stokes.astype(np.float32))
     ref = None
     if clean_stokes is not None:
         name0 = f"{obj}_{view}_0"
-        ref = Capture(name0, clean_images, clean_images, gt, meta(name0, clean, 0, clean_images), t, clean_raw,
-                      clean_stokes.astype(np.float32))
+        ref = Capture(name0, clean_images, clean_images, gt, meta(name0, shot.clean_medium, 0, clean_images), t,
+                      clean_raw, clean_stokes.astype(np.float32))
     return sample, ref
