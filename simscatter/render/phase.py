@@ -264,12 +264,8 @@ def _classes(variant: str):
 def register() -> None:
     """Register ``simscatter_mie`` and ``simscatter_rayleigh`` with the active Mitsuba variant."""
     import mitsuba as mi
+
+    from .variant import register_plugin
     mie, rayleigh = _classes(mi.variant())
-    _register(mi.variant(), mie, rayleigh)
-
-
-@functools.cache
-def _register(variant, mie, rayleigh):
-    import mitsuba as mi
-    mi.register_phase(MIE_PLUGIN, lambda props: mie(props))
-    mi.register_phase(RAYLEIGH_PLUGIN, lambda props: rayleigh(props))
+    register_plugin("phase", MIE_PLUGIN, mie)
+    register_plugin("phase", RAYLEIGH_PLUGIN, rayleigh)

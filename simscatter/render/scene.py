@@ -21,7 +21,8 @@ from ..spectra import radiance_dict
 from . import phase, sensor, tank
 from .stokes import LUMINANCE
 
-OBJECT_ID, WATER_ID, GLASS_ID, BACKDROP_ID = "object", "tank_water", "tank_glass", "backdrop"
+#: the scene dict's shape ids, which the integrators and the ground-truth trace look shapes up by
+OBJECT_ID, WATER_ID, GLASS_ID, BACKDROP_ID, CEILING_ID = "object", "tank_water", "tank_glass", "backdrop", "ceiling"
 
 
 def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None,
@@ -132,7 +133,7 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     }
     lit = spec.lighting
     if lit.ceiling_radiance > 0:  # facing down (-y); null: it emits and neither reflects nor blocks
-        d["ceiling"] = {"type": "rectangle",
+        d[CEILING_ID] = {"type": "rectangle",
                         "to_world": T().translate([0.0, lit.ceiling_height_m, 0.0]).rotate([1, 0, 0], 90)
                                        .scale(0.5 * lit.ceiling_size_m),
                         "emitter": {"type": "area", "radiance": radiance_dict(lit.spectrum, lit.ceiling_radiance)},
@@ -193,7 +194,7 @@ def object_free_dict(spec: SceneSpec, medium: MediumCoefficients, spp: int | Non
     d = scene_dict(spec, load_material(spec.object.material), medium, spp=spp)
     if not lights:
         d.pop("environment", None)
-        d.pop("ceiling", None)
+        d.pop(CEILING_ID, None)
     d[OBJECT_ID] = dict(DUMMY_OBJECT)
     return d
 

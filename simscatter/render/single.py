@@ -26,6 +26,8 @@ import functools
 
 import numpy as np
 
+from .scene import BACKDROP_ID, CEILING_ID, GLASS_ID, WATER_ID
+
 PLUGIN = "simscatter_single"
 MAX_SEGMENTS = 16
 
@@ -50,7 +52,7 @@ def _class(variant: str):
             if self.mode not in ("rig", "point"):
                 raise ValueError(f"{PLUGIN}: mode must be 'rig' or 'point', not {self.mode!r}")
             self.max_segments = int(props.get("max_segments", MAX_SEGMENTS))
-            self.ids = {"glass": "tank_glass", "water": "tank_water", "backdrop": "backdrop", "ceiling": "ceiling"}
+            self.ids = {"glass": GLASS_ID, "water": WATER_ID, "backdrop": BACKDROP_ID, "ceiling": CEILING_ID}
             self.table = None
             self.cos_cone = float(np.cos(np.radians(float(props.get("cone_deg", 35.0)))))
             mix = np.array([float(props.get("mix_phase", 0.4)), float(props.get("mix_uniform", 0.2)),
@@ -191,13 +193,9 @@ def _class(variant: str):
 
 def register() -> None:
     import mitsuba as mi
-    _register(mi.variant(), _class(mi.variant()))
 
-
-@functools.cache
-def _register(variant, cls):
-    import mitsuba as mi
-    mi.register_integrator(PLUGIN, lambda props: cls(props))
+    from .variant import register_plugin
+    register_plugin("integrator", PLUGIN, _class(mi.variant()))
 
 
 def integrator_dict(mode: str, backdrop_radiance=None, backdrop_half_m: float = 1.0) -> dict:

@@ -7,6 +7,7 @@ scalar polarized-spectral variant, announced once on stderr because it is severa
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import sys
 
@@ -83,3 +84,16 @@ def set_threads(threads: int | None) -> None:
         import drjit
         if drjit.thread_count() != threads:
             drjit.set_thread_count(int(threads))
+
+
+def register_plugin(kind: str, name: str, cls) -> None:
+    """Register the Python plugin class ``cls`` as Mitsuba's ``kind`` plugin ("phase", "integrator")
+    called ``name`` with the active variant, once per (variant, kind, name, class)."""
+    import mitsuba as mi
+    _register(mi.variant(), kind, name, cls)
+
+
+@functools.cache
+def _register(variant: str, kind: str, name: str, cls) -> None:
+    import mitsuba as mi
+    getattr(mi, f"register_{kind}")(name, lambda props: cls(props))
