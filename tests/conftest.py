@@ -1,3 +1,5 @@
+"""Shared fixtures: the shipped scenes' paths, a CLI runner, a scene-file factory, the variant, and the
+``requires_jit`` marker (skips a test when only the scalar variant is available)."""
 from pathlib import Path
 
 import pytest
@@ -5,6 +7,61 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 QUICK = ROOT / "scenes" / "quick.toml"
 DEFAULT = ROOT / "scenes" / "mus_polar3d.toml"
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "requires_jit: needs the LLVM or CUDA variant (skipped in the scalar fallback)")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    if item.get_closest_marker("requires_jit") is not None:
+        from simscatter.render import variant as v
+        if not v.setup().is_jit:
+            pytest.skip("needs a JIT variant (LLVM or CUDA); the scalar fallback renders with volpath")
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return ROOT
+
+
+@pytest.fixture(scope="session")
+def quick_scene() -> Path:
+    """scenes/quick.toml: the default rig at 64 x 54 px, 16 spp, the sphere, noise off."""
+    return QUICK
+
+
+@pytest.fixture(scope="session")
+def default_scene() -> Path:
+    """scenes/mus_polar3d.toml: the default rig."""
+    return DEFAULT
+
+
+@pytest.fixture(scope="session")
+def cli():
+    """``cli(args)``: run ``simscatter args`` in-process (click's CliRunner); returns the click Result."""
+    from click.testing import CliRunner
+
+    from simscatter.cli import main
+
+    def run(args, **kwargs):
+        return CliRunner().invoke(main, [str(a) for a in args], **kwargs)
+    return run
+
+
+@pytest.fixture()
+def scene_file(tmp_path):
+    """``scene_file(body, name="t", base=QUICK, path=None)``: write a scene TOML that starts from
+    ``base`` and adds ``body`` (TOML tables); returns its path (in the test's tmp_path by default)."""
+    count = [0]
+
+    def make(body: str = "", name: str = "t", base=QUICK, path=None) -> Path:
+        count[0] += 1
+        p = Path(path) if path is not None else tmp_path / f"scene{count[0]}.toml"
+        p.write_text(f'base = "{base}"\nname = "{name}"\n{body}')
+        return p
+    return make
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,6 @@ from __future__ import annotations
 import subprocess
 import sys
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +11,6 @@ import scipy.io
 
 from simscatter import calibrate as cal
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENE = ROOT / "scenes" / "mus_polar3d.toml"
 EXE = [sys.executable, "-m", "simscatter.cli", "calibrate"]
 
 #: the hidden rig: concentration 30 % above the scene's 0.04, gain x radiances 29 % / 52 % below the
@@ -28,7 +25,7 @@ TOL = 0.05
 
 
 @pytest.fixture(scope="module")
-def real(tmp_path_factory):
+def real(tmp_path_factory, default_scene):
     """A sphere, front view, 0-60 ml, rendered with the hidden constants and sensor noise on, written in
     the MuS-Polar3D layout without sidecars (which would hold the hidden scene), as a real capture."""
     from simscatter.capture import capture
@@ -37,7 +34,7 @@ def real(tmp_path_factory):
     from simscatter.writers.mus_polar3d import write_sample
 
     out = tmp_path_factory.mktemp("real")
-    spec = load_scene(SCENE).with_overrides({"render.width_px": W, "render.height_px": H, "render.spp": DATA_SPP,
+    spec = load_scene(default_scene).with_overrides({"render.width_px": W, "render.height_px": H, "render.spp": DATA_SPP,
                                              "object.shape": "sphere", "camera.noise": "sensor", **HIDDEN})
     assert spec.camera.noise == "sensor"
     mat = load_material(spec.object.material)
@@ -55,9 +52,9 @@ def real(tmp_path_factory):
     return out
 
 
-def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path):
+def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path, default_scene):
     fitted = tmp_path / "fitted.toml"
-    r = subprocess.run(EXE + ["--real", str(real), "--scene", str(SCENE), "--out", str(fitted), "--nodes", "6",
+    r = subprocess.run(EXE + ["--real", str(real), "--scene", str(default_scene), "--out", str(fitted), "--nodes", "6",
                               "--width", str(W), "--height", str(H), "--spp", "64", "--scale-range", "2"],
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -76,7 +73,7 @@ def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path
         assert abs(e) <= TOL, f"{k}: fitted {got[k]:.5g}, true {true[k]:.5g} ({100 * e:+.1f}%)"
     # the scene's start was far enough away that recovering it is not the start itself
     from simscatter.config import load_scene
-    start = load_scene(SCENE)
+    start = load_scene(default_scene)
     assert abs(start.medium.concentration_scale / true["concentration_scale"] - 1) > 3 * TOL
     assert abs(start.camera.exposure_gain * start.lighting.radiance / true["exposure_gain x radiance"] - 1) > 3 * TOL
     assert abs(start.camera.exposure_gain * start.lighting.ceiling_radiance
@@ -90,7 +87,7 @@ def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path
     assert "held at the scene's value" in text and "surrogate seed 0" in text
     spec = load_scene(fitted)
     assert spec.medium.concentration_scale == pytest.approx(scale)
-    assert spec.tank == load_scene(SCENE).tank  # the rest is the base scene's
+    assert spec.tank == load_scene(default_scene).tank  # the rest is the base scene's
     assert all(np.isfinite([scale, g_env, g_panel]))
     assert "nan" not in text.lower().replace("name", "")
 
@@ -110,9 +107,9 @@ def _run(args, cwd):
     return subprocess.run(EXE + args, capture_output=True, text=True, cwd=cwd)
 
 
-def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, real):
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, real, default_scene):
     out = tmp_path / "fitted.toml"
-    base = ["--scene", str(SCENE), "--out", str(out)]
+    base = ["--scene", str(default_scene), "--out", str(out)]
     cases = {}
     cases["missing folder"] = (["--real", str(tmp_path / "nope")] + base, "no such folder")
     (tmp_path / "empty" / cal.MAT_DIR).mkdir(parents=True)
@@ -128,7 +125,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, real):
     nokey.mkdir(parents=True)
     scipy.io.savemat(nokey / "Ball_front_1.mat", {"images": np.zeros((12, 12, 4), np.float32)})
     cases["missing key"] = (["--real", str(tmp_path / "nokey")] + base, "missing key 'CleanWater'")
-    cases["out is a folder"] = (["--real", str(real), "--scene", str(SCENE), "--out", str(tmp_path)], "--out")
+    cases["out is a folder"] = (["--real", str(real), "--scene", str(default_scene), "--out", str(tmp_path)], "--out")
     for what, (args, msg) in cases.items():
         r = _run(args, tmp_path)
         assert r.returncode == 2, (what, r.stderr)

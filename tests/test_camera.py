@@ -5,14 +5,10 @@ import math
 import numpy as np
 import pytest
 import scipy.io
-from click.testing import CliRunner
 from PIL import Image
 
 from simscatter import camera, polar
-from simscatter.cli import main
 from simscatter.config import SpecError, load_scene
-
-from conftest import QUICK
 
 
 def _stokes_field(h, w, seed=0):
@@ -98,23 +94,22 @@ def test_auto_exposure_puts_the_clean_highlights_at_target():
     ({"camera.bit_depth": 9}, "bit_depth = 9 is not allowed"),
     ({"camera.mosaic": "jpeg"}, "mosaic = 'jpeg' is not allowed"),
 ])
-def test_bad_camera_settings_are_refused(bad, msg):
+def test_bad_camera_settings_are_refused(bad, msg, quick_scene):
     with pytest.raises(SpecError, match=msg):
-        load_scene(QUICK).with_overrides(bad)
+        load_scene(quick_scene).with_overrides(bad)
 
 
-def test_infinite_extinction_is_accepted_and_recorded(tmp_path):
-    spec = load_scene(QUICK).with_overrides({"camera.extinction_ratio": [math.inf] * 4})
+def test_infinite_extinction_is_accepted_and_recorded(tmp_path, quick_scene):
+    spec = load_scene(quick_scene).with_overrides({"camera.extinction_ratio": [math.inf] * 4})
     assert spec.camera.extinction_ratio == [math.inf] * 4
 
 
 @pytest.mark.slow
-def test_mosaic_noise_and_auto_exposure_end_to_end(tmp_path, variant):
-    scene = tmp_path / "s.toml"
-    scene.write_text(f'base = "{QUICK}"\nname = "mosaic"\n[camera]\nmosaic = "png12"\nnoise = "sensor"\n'
-                     'exposure = "auto"\nextinction_ratio = [300.0, 300.0, 300.0, inf]\n'
-                     '[render]\nwidth_px = 24\nheight_px = 20\nspp = 4\n')
-    r = CliRunner().invoke(main, ["render", "--scene", str(scene), "--dose-ml", "30", "--out", str(tmp_path / "o")])
+def test_mosaic_noise_and_auto_exposure_end_to_end(tmp_path, variant, cli, scene_file):
+    scene = scene_file('[camera]\nmosaic = "png12"\nnoise = "sensor"\nexposure = "auto"\n'
+                       'extinction_ratio = [300.0, 300.0, 300.0, inf]\n[render]\nwidth_px = 24\nheight_px = 20\nspp = 4\n',
+                       name="mosaic")
+    r = cli(["render", "--scene", str(scene), "--dose-ml", "30", "--out", str(tmp_path / "o")])
     assert r.exit_code == 0, r.output
     raw_png = tmp_path / "o" / "MuS-Polar3D_Raw" / "Sphere_front" / "Sphere_front_3.png"
     raw = np.array(Image.open(raw_png))

@@ -4,13 +4,9 @@ import json
 import numpy as np
 import pytest
 import scipy.io
-from click.testing import CliRunner
 from PIL import Image
 
-from simscatter.cli import main
 from simscatter.materials import load_material
-
-from conftest import QUICK
 
 
 def _scene(spec, extra=None, spp=None, dose=20.0):
@@ -41,13 +37,13 @@ def test_four_angles_match_polarizer_renders(variant, quick_spec):
 
 
 @pytest.fixture(scope="module")
-def rendered(tmp_path_factory, variant):
+def rendered(tmp_path_factory, variant, quick_scene, cli):
     out = tmp_path_factory.mktemp("cap")
-    r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "30", "--out", str(out / "a")])
+    r = cli(["render", "--scene", str(quick_scene), "--dose-ml", "30", "--out", str(out / "a")])
     assert r.exit_code == 0, r.output
-    r2 = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "30", "--out", str(out / "b")])
-    r3 = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "30", "--seed", "7",
-                                   "--out", str(out / "c")])
+    r2 = cli(["render", "--scene", str(quick_scene), "--dose-ml", "30", "--out", str(out / "b")])
+    r3 = cli(["render", "--scene", str(quick_scene), "--dose-ml", "30", "--seed", "7",
+              "--out", str(out / "c")])
     assert r2.exit_code == 0 and r3.exit_code == 0
     return out
 
@@ -100,10 +96,6 @@ def test_same_seed_same_bytes_other_seed_differs(rendered):
     assert mat and all(a[k] != c[k] for k in mat)
 
 
-def _run(args):
-    return CliRunner().invoke(main, args)
-
-
 @pytest.mark.parametrize("extra,needle", [
     (["--mesh", "/nonexistent/x.obj"], "mesh file not found"),
     (["--material", "marble"], "unknown material"),
@@ -114,14 +106,14 @@ def _run(args):
     (["--mesh", "EMPTY"], "cannot read mesh|no triangles"),
     (["--dose-ml", "15"], "not one of the scene's dose levels"),
 ])
-def test_bad_input_exit_2_no_partial_sample(tmp_path, variant, extra, needle):
+def test_bad_input_exit_2_no_partial_sample(tmp_path, variant, extra, needle, quick_scene, cli):
     junk = tmp_path / "junk.stl"
     junk.write_bytes(b"solid x\n garbage garbage\n")
     empty = tmp_path / "empty.obj"
     empty.write_text("")
     extra = [str(junk) if e == "JUNK" else str(empty) if e == "EMPTY" else e for e in extra]
     out = tmp_path / "out"
-    r = _run(["render", "--scene", str(QUICK), "--out", str(out), *extra])
+    r = cli(["render", "--scene", str(quick_scene), "--out", str(out), *extra])
     assert r.exit_code == 2, r.output
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("simscatter: error:")
@@ -130,10 +122,10 @@ def test_bad_input_exit_2_no_partial_sample(tmp_path, variant, extra, needle):
     assert not out.exists() or not any(p.is_file() for p in out.rglob("*"))
 
 
-def test_missing_scene_and_unwritable_output(tmp_path, variant):
-    r = _run(["render", "--scene", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")])
+def test_missing_scene_and_unwritable_output(tmp_path, variant, quick_scene, cli):
+    r = cli(["render", "--scene", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "scene file not found" in r.stderr
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    r = _run(["render", "--scene", str(QUICK), "--out", str(blocker / "sub")])
+    r = cli(["render", "--scene", str(quick_scene), "--out", str(blocker / "sub")])
     assert r.exit_code == 2 and r.stderr.startswith("simscatter: error:")

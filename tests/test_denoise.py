@@ -5,8 +5,6 @@ import pytest
 
 from simscatter.denoise import denoise_stokes, measured_bias
 
-from conftest import QUICK
-
 
 def _field(h=96, w=128):
     """A smooth, partly polarized Stokes field: S0 ramps 0.2 -> 0.5, DoP 0.3, AoP 10 -> 50 deg."""

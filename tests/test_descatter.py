@@ -6,10 +6,8 @@ import sys
 import numpy as np
 import pytest
 import scipy.io
-from click.testing import CliRunner
 
 from simscatter import polar, priors
-from simscatter.cli import main
 from simscatter.descatter import methods as Me
 from simscatter.descatter import metrics as M
 from simscatter.descatter import sfp
@@ -231,14 +229,14 @@ def _rows(csv_path):
 
 
 @pytest.mark.slow
-def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path):
+def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path, cli):
     ds = _write_dataset(tmp_path / "ds")
     ok_cmd = f'{sys.executable} -c "import numpy, sys; numpy.save(sys.argv[2], numpy.load(sys.argv[1]))" {{input}} {{output}}'
     args = ["evaluate", "--dataset", str(ds), "--out", str(tmp_path / "rep"), "--method", "identity",
             "--method", "oracle", "--method", "schechner_karpel", "--method", "test_descatter:raises",
             "--method", "test_descatter:wrong_shape", "--method", "test_descatter:nans",
             "--method", "false {input} {output}", "--method", ok_cmd]
-    r = CliRunner().invoke(main, args)
+    r = cli(args)
     assert r.exit_code == 0, r.output
     rows = _rows(tmp_path / "rep" / "image_metrics.csv")
     by = {(x["name"], x["method"]): x for x in rows}
@@ -271,12 +269,12 @@ def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path):
 
 
 @pytest.mark.slow
-def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path):
+def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path, cli):
     ds = _write_dataset(tmp_path / "ds", with_truth=False)
     outs = []
     for i in range(2):
-        r = CliRunner().invoke(main, ["evaluate", "--dataset", str(ds), "--out", str(tmp_path / f"r{i}"),
-                                      "--method", "identity", "--method", "oracle", "--method", "dcp"])
+        r = cli(["evaluate", "--dataset", str(ds), "--out", str(tmp_path / f"r{i}"),
+                 "--method", "identity", "--method", "oracle", "--method", "dcp"])
         assert r.exit_code == 0, r.output
         outs.append({p.relative_to(tmp_path / f"r{i}"): p.read_bytes() for p in sorted((tmp_path / f"r{i}").rglob("*")) if p.is_file()})
     assert outs[0].keys() == outs[1].keys() and len(outs[0]) >= 8
@@ -286,11 +284,11 @@ def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path):
 
 
 @pytest.mark.slow
-def test_enhance_fills_enhanced_images(tmp_path):
+def test_enhance_fills_enhanced_images(tmp_path, cli):
     ds = _write_dataset(tmp_path / "ds")
-    r = CliRunner().invoke(main, ["evaluate", "--dataset", str(ds), "--out", str(tmp_path / "rep"),
-                                  "--method", "identity", "--method", "schechner_karpel", "--normals", "none",
-                                  "--enhance", "schechner_karpel"])
+    r = cli(["evaluate", "--dataset", str(ds), "--out", str(tmp_path / "rep"),
+             "--method", "identity", "--method", "schechner_karpel", "--normals", "none",
+             "--enhance", "schechner_karpel"])
     assert r.exit_code == 0, r.output
     m = scipy.io.loadmat(ds / "MuS-Polar3D_Mat" / "Hemi_front_2.mat")
     mask = m["mask"].astype(bool)
@@ -306,11 +304,11 @@ def test_enhance_fills_enhanced_images(tmp_path):
     (["--dataset", "{ds}", "--method", "identity", "--enhance", "dcp"], "--enhance"),
     (["--dataset", "{ds}", "--normals", "nosuchpredictor"], "unknown method"),
 ])
-def test_bad_input_is_exit_2_and_writes_nothing(tmp_path, args, msg):
+def test_bad_input_is_exit_2_and_writes_nothing(tmp_path, args, msg, cli):
     ds = _write_dataset(tmp_path / "ds")
     out = tmp_path / "rep"
     args = [a.format(tmp=tmp_path, ds=ds) for a in args]
-    r = CliRunner().invoke(main, ["evaluate", *args, "--out", str(out)])
+    r = cli(["evaluate", *args, "--out", str(out)])
     assert r.exit_code == 2
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("simscatter: error:") and msg in lines[0]

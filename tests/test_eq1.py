@@ -134,10 +134,9 @@ def test_kernel_matches_direct_spectral_sum():
 # Against Mitsuba (short versions of the report's checks)
 
 @pytest.fixture(scope="module")
-def rig():
-    from tests.conftest import DEFAULT
+def rig(default_scene):
     from simscatter.config import load_scene
-    return load_scene(DEFAULT)
+    return load_scene(default_scene)
 
 
 @pytest.mark.slow
@@ -260,7 +259,7 @@ def test_null_bsdf_panel_adds_to_what_is_behind(variant):
 
 
 @pytest.mark.slow
-def test_rig_eq1_matches_the_single_scatter_render(variant):
+def test_rig_eq1_matches_the_single_scatter_render(variant, default_scene):
     """Eq. 1 with the rig's lights against simscatter_single (exactly one scattering event, Mitsuba's
     walls, phase function and medium) on a tiny frame at 30 ml: frame S0 within 3%, DoP within 0.02.
     Leaving out the ceiling panel or the backdrop in Eq. 1 breaks the 3%."""
@@ -268,8 +267,7 @@ def test_rig_eq1_matches_the_single_scatter_render(variant):
     from simscatter import validate as V
     from simscatter.config import load_scene
     from simscatter.medium import coefficients
-    from tests.conftest import DEFAULT
-    spec = V.sized(load_scene(DEFAULT), 10, 8)
+    spec = V.sized(load_scene(default_scene), 10, 8)
     med = coefficients(spec, 30.0)
     table = np.full((6, 6), 0.05)           # the same table for both sides: a stand-in for measure_backdrop
     lights = V.rig_lights(spec, table)
@@ -292,14 +290,13 @@ def test_rig_eq1_matches_the_single_scatter_render(variant):
 
 
 @pytest.mark.slow
-def test_single_scatter_integrator_point_mode_equals_volpath_depth_4(variant):
+def test_single_scatter_integrator_point_mode_equals_volpath_depth_4(variant, default_scene):
     """simscatter_single with next-event estimation to a point light in the water against volpath
     max_depth 4 (the existing single-scatter reference): same frame sum within 3 combined SE and DoP."""
     from simscatter import validate as V
     from simscatter.config import load_scene
     from simscatter.medium import coefficients
-    from tests.conftest import DEFAULT
-    spec = V.sized(load_scene(DEFAULT), 10, 8)
+    spec = V.sized(load_scene(default_scene), 10, 8)
     med = coefficients(spec, 40.0)
     light = V.default_light(spec)
     from simscatter.simulate import rig

@@ -12,14 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.io
-from click.testing import CliRunner
 from PIL import Image
 
 from simscatter import camera, polar
-from simscatter.cli import main
 from simscatter.writers import exr as X
-
-from conftest import QUICK
 
 # what each repository's config.py passes to MyDataset (csv_file, root_dir), per split
 CONFIG_PATHS = {
@@ -83,20 +79,20 @@ def read_rows(csv_file: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def twin(tmp_path_factory, variant):
+def twin(tmp_path_factory, variant, quick_scene, cli):
     out = tmp_path_factory.mktemp("twin") / "ds"
-    r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere,vase,torus", "--views", "front",
-                                  "--doses", "0,40", "--width", "32", "--height", "27", "--spp", "4",
-                                  "--split", "1:1:1", "--seed", "3", "--exr", "--out", str(out)])
+    r = cli(["sweep", "--scene", str(quick_scene), "--objects", "sphere,vase,torus", "--views", "front",
+             "--doses", "0,40", "--width", "32", "--height", "27", "--spp", "4",
+             "--split", "1:1:1", "--seed", "3", "--exr", "--out", str(out)])
     assert r.exit_code == 0, r.output
     return out
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("repo", list(CONFIG_PATHS))
-def test_export_tree_loads_through_each_repositorys_loader(twin, tmp_path, monkeypatch, repo):
+def test_export_tree_loads_through_each_repositorys_loader(twin, tmp_path, monkeypatch, repo, cli):
     tree = tmp_path / "clone"
-    r = CliRunner().invoke(main, ["export", "--dataset", str(twin), "--for", repo, "--out", str(tree)])
+    r = cli(["export", "--dataset", str(twin), "--for", repo, "--out", str(tree)])
     assert r.exit_code == 0, r.output
     monkeypatch.chdir(tree)  # the repositories run train.py from their root
     csv_pat, root_dir = CONFIG_PATHS[repo]
@@ -117,17 +113,17 @@ def test_export_tree_loads_through_each_repositorys_loader(twin, tmp_path, monke
 
 
 @pytest.mark.slow
-def test_export_refuses_real_files_and_bad_input(twin, tmp_path):
+def test_export_refuses_real_files_and_bad_input(twin, tmp_path, cli):
     tree = tmp_path / "clone"
     (tree / "Dataset" / "Baseline_Data").mkdir(parents=True)
     name = read_rows(str(twin / "train_list_withoutcleanwater.csv"))[0]
     (tree / "Dataset" / "Baseline_Data" / name).write_bytes(b"real data")
-    r = CliRunner().invoke(main, ["export", "--dataset", str(twin), "--for", "mamba-sfp", "--out", str(tree)])
+    r = cli(["export", "--dataset", str(twin), "--for", "mamba-sfp", "--out", str(tree)])
     assert r.exit_code == 2 and "regular file" in r.output and r.output.count("\n") == 1
     assert not (tree / "Dataset" / "train_list.csv").exists()
-    r = CliRunner().invoke(main, ["export", "--dataset", str(tmp_path / "nope"), "--for", "my-net", "--out", str(tree)])
+    r = cli(["export", "--dataset", str(tmp_path / "nope"), "--for", "my-net", "--out", str(tree)])
     assert r.exit_code == 2 and "MuS-Polar3D_Mat" in r.output
-    r = CliRunner().invoke(main, ["export", "--dataset", str(twin), "--for", "deepsfp", "--out", str(tree)])
+    r = cli(["export", "--dataset", str(twin), "--for", "deepsfp", "--out", str(tree)])
     assert r.exit_code == 2
 
 

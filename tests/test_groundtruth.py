@@ -47,11 +47,10 @@ def analytic_sphere(spec, radius_m, water_segments=False):
 
 
 @pytest.fixture(scope="module")
-def traced(variant):
+def traced(variant, quick_scene):
     from simscatter.config import load_scene
     from simscatter.simulate import Shot
-    from conftest import QUICK
-    spec = load_scene(QUICK).with_overrides({"render.width_px": 240, "render.height_px": 200})
+    spec = load_scene(quick_scene).with_overrides({"render.width_px": 240, "render.height_px": 200})
     shot = Shot(spec, load_material("resin"), "front", 0.0)   # the quick scene's sphere at the tank centre
     return spec, shot.trace(shot.scene(albedo=False, spp=1))
 

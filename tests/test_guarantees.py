@@ -14,11 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.io
-from click.testing import CliRunner
 
-from simscatter.cli import main
-
-from conftest import QUICK, ROOT
 
 TINY = ["--width", "16", "--height", "14", "--spp", "4"]
 
@@ -64,35 +60,35 @@ def _rss_mb(pid: int) -> float:
 # ---- 1: the fingerprint covers the inputs' contents -------------------------------------------
 
 @pytest.mark.slow
-def test_edited_scene_base_or_replaced_mesh_is_refused_not_mixed(tmp_path, variant):
+def test_edited_scene_base_or_replaced_mesh_is_refused_not_mixed(tmp_path, variant, repo_root, cli):
     import trimesh
     for name in ("quick.toml", "mus_polar3d.toml"):
-        shutil.copy(ROOT / "scenes" / name, tmp_path / name)
+        shutil.copy(repo_root / "scenes" / name, tmp_path / name)
     trimesh.creation.icosphere(subdivisions=2).export(tmp_path / "ball.ply")
     args = ["sweep", "--scene", str(tmp_path / "quick.toml"), "--objects", str(tmp_path / "ball.ply"),
             "--views", "front", "--doses", "0,30", "--out", str(tmp_path / "out")] + TINY
-    assert CliRunner().invoke(main, args).exit_code == 0
+    assert cli(args).exit_code == 0
     base = (tmp_path / "mus_polar3d.toml").read_text()
     edited = re.sub(r"(?m)^exposure_gain = [0-9.]+", "exposure_gain = 9.5", base)
     assert edited != base
     (tmp_path / "mus_polar3d.toml").write_text(edited)
-    r = CliRunner().invoke(main, args)  # the edit is in the scene's base file
+    r = cli(args)  # the edit is in the scene's base file
     _one_line_error(r, "mus_polar3d.toml")
     (tmp_path / "mus_polar3d.toml").write_text(base)
     trimesh.creation.box().export(tmp_path / "ball.ply")  # the mesh replaced in place
-    _one_line_error(CliRunner().invoke(main, args), "ball.ply")
+    _one_line_error(cli(args), "ball.ply")
     trimesh.creation.icosphere(subdivisions=2).export(tmp_path / "ball.ply")
-    r = CliRunner().invoke(main, args)  # the same contents again: resumes, nothing to do
+    r = cli(args)  # the same contents again: resumes, nothing to do
     assert r.exit_code == 0 and "2 already done" in r.output, r.output
 
 
 # ---- 2: every writing command takes the folder's lock ----------------------------------------
 
 @pytest.mark.slow
-def test_render_into_a_running_sweeps_folder_is_refused(tmp_path, variant):
+def test_render_into_a_running_sweeps_folder_is_refused(tmp_path, variant, quick_scene, cli):
     from simscatter.sweep.state import verified
     out = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "simscatter.cli", "sweep", "--scene", str(QUICK), "--objects",
+    cmd = [sys.executable, "-m", "simscatter.cli", "sweep", "--scene", str(quick_scene), "--objects",
            "sphere,vase", "--views", "front", "--doses", "0,30", "--out", str(out)] + TINY
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     journal = out / ".simscatter" / "journal.jsonl"
@@ -101,8 +97,8 @@ def test_render_into_a_running_sweeps_folder_is_refused(tmp_path, variant):
         time.sleep(0.02)
     try:
         assert proc.poll() is None and not (out / "manifest.csv").exists(), "the sweep ended: proves nothing"
-        r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "30", "--index", "1",
-                                      "--out", str(out)] + TINY)
+        r = cli(["render", "--scene", str(quick_scene), "--dose-ml", "30", "--index", "1",
+                 "--out", str(out)] + TINY)
         _one_line_error(r, f"another simscatter run (pid {proc.pid})")
         assert proc.poll() is None, "the sweep ended before render was refused: proves nothing"
     finally:
@@ -111,7 +107,7 @@ def test_render_into_a_running_sweeps_folder_is_refused(tmp_path, variant):
     assert recs and all(verified(out, r) for r in recs)  # every sample still hashes as the sweep wrote it
 
 
-def test_every_writing_command_takes_the_folder_lock(tmp_path):
+def test_every_writing_command_takes_the_folder_lock(tmp_path, quick_scene, cli):
     from test_descatter import _write_dataset
     ds = _write_dataset(tmp_path / "ds")
     held = tmp_path / "held"
@@ -120,7 +116,7 @@ def test_every_writing_command_takes_the_folder_lock(tmp_path):
     holder = subprocess.Popen([sys.executable, "-c", code, str(held), str(ds)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        quick = ["--scene", str(QUICK)]
+        quick = ["--scene", str(quick_scene)]
         for args in (["render", *quick, "--out", str(held)] + TINY,
                      ["sweep", *quick, "--objects", "sphere", "--views", "front", "--out", str(held)] + TINY,
                      ["pretrain", *quick, "--objects", "sphere", "--count", "1", "--out", str(held)] + TINY,
@@ -128,7 +124,7 @@ def test_every_writing_command_takes_the_folder_lock(tmp_path):
                      ["evaluate", "--dataset", str(ds), "--method", "identity", "--out", str(held)],
                      ["evaluate", "--dataset", str(ds), "--method", "identity", "--enhance", "identity",
                       "--out", str(tmp_path / "rep")]):
-            _one_line_error(CliRunner().invoke(main, args), f"another simscatter run (pid {holder.pid})")
+            _one_line_error(cli(args), f"another simscatter run (pid {holder.pid})")
         assert sorted(p.name for p in held.iterdir()) == [".simscatter"]
     finally:
         holder.kill()
@@ -137,14 +133,14 @@ def test_every_writing_command_takes_the_folder_lock(tmp_path):
 
 # ---- 3: medium --plot ---------------------------------------------------------------------------
 
-def test_medium_plot_needs_a_png_name_and_writes_a_png(tmp_path):
-    scene = ["medium", "--scene", str(QUICK), "--doses", "0,30"]
-    r = CliRunner().invoke(main, scene + ["--plot", str(tmp_path / "plot")])
+def test_medium_plot_needs_a_png_name_and_writes_a_png(tmp_path, quick_scene, cli):
+    scene = ["medium", "--scene", str(quick_scene), "--doses", "0,30"]
+    r = cli(scene + ["--plot", str(tmp_path / "plot")])
     _one_line_error(r, "--plot")
-    r = CliRunner().invoke(main, scene + ["--plot", str(tmp_path / "p.svgx")])
+    r = cli(scene + ["--plot", str(tmp_path / "p.svgx")])
     _one_line_error(r, "--plot")
     assert sorted(tmp_path.iterdir()) == []
-    r = CliRunner().invoke(main, scene + ["--plot", str(tmp_path / "p.png")])
+    r = cli(scene + ["--plot", str(tmp_path / "p.png")])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.png"]
@@ -152,14 +148,14 @@ def test_medium_plot_needs_a_png_name_and_writes_a_png(tmp_path):
 
 # ---- 4: meshes with non-finite vertices ----------------------------------------------------------
 
-def test_mesh_with_a_nan_vertex_is_refused_not_holed(tmp_path):
+def test_mesh_with_a_nan_vertex_is_refused_not_holed(tmp_path, quick_scene, cli):
     import trimesh
     m = trimesh.creation.icosphere(subdivisions=2)
     v = m.vertices.copy()
     v[3] = np.nan
     trimesh.Trimesh(v, m.faces, process=False).export(tmp_path / "holed.obj")
-    r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--mesh", str(tmp_path / "holed.obj"),
-                                  "--dose-ml", "30", "--index", "1", "--out", str(tmp_path / "out")] + TINY)
+    r = cli(["render", "--scene", str(quick_scene), "--mesh", str(tmp_path / "holed.obj"),
+             "--dose-ml", "30", "--index", "1", "--out", str(tmp_path / "out")] + TINY)
     _one_line_error(r, "1 vertices with non-finite")
     assert not (tmp_path / "out").exists()
 
@@ -178,7 +174,7 @@ def _exits(images, meta):
 
 
 @pytest.mark.slow
-def test_evaluate_reports_bad_samples_and_runaway_methods_and_goes_on(tmp_path, monkeypatch):
+def test_evaluate_reports_bad_samples_and_runaway_methods_and_goes_on(tmp_path, monkeypatch, cli):
     from test_descatter import _write_dataset
     ds = _write_dataset(tmp_path / "ds")
     mat = ds / "MuS-Polar3D_Mat"
@@ -207,9 +203,9 @@ def test_evaluate_reports_bad_samples_and_runaway_methods_and_goes_on(tmp_path, 
     shell_hang = f"sleep 300 & echo $! > {pids}/shell-$$; wait; cp {{input}} {{output}}"
     out = tmp_path / "rep"
     t0 = time.monotonic()
-    r = CliRunner().invoke(main, ["evaluate", "--dataset", str(ds), "--out", str(out), "--normals", "none",
-                                  "--method", "identity", "--method", "test_guarantees:_exits",
-                                  "--method", "test_guarantees:_hang", "--method", shell_hang, "--timeout", "1.5"])
+    r = cli(["evaluate", "--dataset", str(ds), "--out", str(out), "--normals", "none",
+             "--method", "identity", "--method", "test_guarantees:_exits",
+             "--method", "test_guarantees:_hang", "--method", shell_hang, "--timeout", "1.5"])
     seconds = time.monotonic() - t0
     assert r.exit_code == 0, r.output
     rows = list(__import__("csv").DictReader(open(out / "image_metrics.csv")))
@@ -241,7 +237,7 @@ def test_evaluate_reports_bad_samples_and_runaway_methods_and_goes_on(tmp_path, 
 # ---- 6: kill -9 mid-write leaves no temporary anywhere after the rerun ----------------------------
 
 @pytest.mark.slow
-def test_temporaries_of_a_killed_write_in_3d_and_truth_are_cleaned(tmp_path, variant):
+def test_temporaries_of_a_killed_write_in_3d_and_truth_are_cleaned(tmp_path, variant, quick_scene, cli):
     out = tmp_path / "out"
     for rel in ("MuS-Polar3D_3D/Sphere.obj", "MuS-Polar3D_Truth/Sphere_front_1.npz"):
         code = ("import os, signal, sys\nfrom simscatter._atomic import atomic_path\n"
@@ -250,8 +246,8 @@ def test_temporaries_of_a_killed_write_in_3d_and_truth_are_cleaned(tmp_path, var
         p = subprocess.run([sys.executable, "-c", code, str(out / rel)])
         assert p.returncode == -signal.SIGKILL
     assert len(_leftovers(out)) == 2
-    r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front",
-                                  "--doses", "0,30", "--out", str(out)] + TINY)
+    r = cli(["sweep", "--scene", str(quick_scene), "--objects", "sphere", "--views", "front",
+             "--doses", "0,30", "--out", str(out)] + TINY)
     assert r.exit_code == 0, r.output
     assert _leftovers(out) == [] and sorted(p.name for p in (out / "MuS-Polar3D_3D").iterdir()) == ["Sphere.obj"]
 
@@ -259,9 +255,9 @@ def test_temporaries_of_a_killed_write_in_3d_and_truth_are_cleaned(tmp_path, var
 # ---- 7: a coordinator's workers die with it ---------------------------------------------------------
 
 @pytest.mark.slow
-def test_kill_9_of_a_pool_sweep_ends_its_workers(tmp_path):
+def test_kill_9_of_a_pool_sweep_ends_its_workers(tmp_path, quick_scene):
     out = tmp_path / "pool"
-    cmd = [sys.executable, "-m", "simscatter.cli", "sweep", "--scene", str(QUICK), "--objects", "sphere,vase,torus",
+    cmd = [sys.executable, "-m", "simscatter.cli", "sweep", "--scene", str(quick_scene), "--objects", "sphere,vase,torus",
            "--views", "front,left", "--doses", "0,30", "--workers", "2", "--executor", "process",
            "--out", str(out)] + TINY
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -291,12 +287,12 @@ class _Unreachable:
         raise OSError(errno.ECONNREFUSED, "Timed out trying to connect to tcp://127.0.0.1:1")
 
 
-def test_failed_start_leaves_nothing_and_the_folder_open(tmp_path, variant):
+def test_failed_start_leaves_nothing_and_the_folder_open(tmp_path, variant, quick_scene, cli):
     from simscatter.sweep import plan as P
     from simscatter.sweep.run import run_plan
     objs = P.parse_objects("sphere", "resin")
     ovr = {"render.width_px": 16, "render.height_px": 14, "render.spp": 4}
-    plan = P.plan_sweep(str(QUICK), objs, views=["front"], base_overrides=ovr, global_seed=1)
+    plan = P.plan_sweep(str(quick_scene), objs, views=["front"], base_overrides=ovr, global_seed=1)
     out = tmp_path / "out"
     with pytest.raises(OSError):
         run_plan(plan, out, _Unreachable(), progress=False)
@@ -305,14 +301,14 @@ def test_failed_start_leaves_nothing_and_the_folder_open(tmp_path, variant):
     with pytest.raises(OSError):
         run_plan(plan, out, _Unreachable(), progress=False)
     assert list(out.iterdir()) == []
-    r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front",
-                                  "--doses", "0,30", "--seed", "2", "--out", str(out)] + TINY)  # other inputs
+    r = cli(["sweep", "--scene", str(quick_scene), "--objects", "sphere", "--views", "front",
+             "--doses", "0,30", "--seed", "2", "--out", str(out)] + TINY)  # other inputs
     assert r.exit_code == 0, r.output
 
 
 # ---- 9: a full disk during render ----------------------------------------------------------------
 
-def test_full_disk_during_render_never_leaves_a_turbid_sample_without_its_clean(tmp_path, monkeypatch, variant):
+def test_full_disk_during_render_never_leaves_a_turbid_sample_without_its_clean(tmp_path, monkeypatch, variant, quick_scene, cli):
     real = Path.write_bytes
     mats = []
 
@@ -324,8 +320,8 @@ def test_full_disk_during_render_never_leaves_a_turbid_sample_without_its_clean(
         return real(self, data)
     monkeypatch.setattr(Path, "write_bytes", full_after_one_mat)
     out = tmp_path / "out"
-    r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "30", "--index", "1",
-                                  "--out", str(out)] + TINY)
+    r = cli(["render", "--scene", str(quick_scene), "--dose-ml", "30", "--index", "1",
+             "--out", str(out)] + TINY)
     _one_line_error(r, "No space left on device")
     assert str(out) in r.output and "Sphere_front_" in r.output
     m = out / "MuS-Polar3D_Mat"
@@ -336,8 +332,8 @@ def test_full_disk_during_render_never_leaves_a_turbid_sample_without_its_clean(
 # ---- 10: bad input to render leaves no folder -----------------------------------------------------
 
 @pytest.mark.parametrize("case", ["missing mesh", "no object name", "conductor", "bad stock", "bad curve"])
-def test_bad_input_to_render_leaves_no_out_folder(tmp_path, case):
-    scene, extra = QUICK, []
+def test_bad_input_to_render_leaves_no_out_folder(tmp_path, case, quick_scene, repo_root, cli):
+    scene, extra = quick_scene, []
     if case == "missing mesh":
         extra = ["--mesh", str(tmp_path / "nope.obj")]
     elif case == "no object name":
@@ -347,13 +343,13 @@ def test_bad_input_to_render_leaves_no_out_folder(tmp_path, case):
                                              'roughness = 0.1\nspecular_weight = 0.5\n')
         extra = ["--material", str(tmp_path / "metal.toml")]
     else:
-        shutil.copy(ROOT / "scenes" / "mus_polar3d.toml", tmp_path / "mus_polar3d.toml")
+        shutil.copy(repo_root / "scenes" / "mus_polar3d.toml", tmp_path / "mus_polar3d.toml")
         key = 'stock = "nosuch.toml"' if case == "bad stock" else 'turbidity_curve = "nosuch.csv"'
         (tmp_path / "s.toml").write_text(f'base = "mus_polar3d.toml"\nname = "s"\n[medium]\n{key}\n')
         scene = tmp_path / "s.toml"
     out = tmp_path / "out"
-    r = CliRunner().invoke(main, ["render", "--scene", str(scene), "--dose-ml", "30", "--index", "1",
-                                  "--out", str(out)] + TINY + extra)
+    r = cli(["render", "--scene", str(scene), "--dose-ml", "30", "--index", "1",
+             "--out", str(out)] + TINY + extra)
     _one_line_error(r)
     assert not out.exists()
 
@@ -370,38 +366,38 @@ def test_bad_input_to_render_leaves_no_out_folder(tmp_path, case):
     (["render", "--dose-ml", "abc"], "'--dose-ml'"),
     (["sweep", "--objects", "sphere", "--spp", "x"], "'--spp'"),
 ])
-def test_input_errors_are_one_line_exit_2_nothing_written(tmp_path, args, needle):
+def test_input_errors_are_one_line_exit_2_nothing_written(tmp_path, args, needle, quick_scene, cli):
     out = tmp_path / "out"
-    r = CliRunner().invoke(main, args[:1] + ["--scene", str(QUICK), "--out", str(out)] + args[1:])
+    r = cli(args[:1] + ["--scene", str(quick_scene), "--out", str(out)] + args[1:])
     _one_line_error(r, needle)
     assert not out.exists()
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")  # on main they printed before the error
-def test_out_naming_a_file_and_an_absurd_calibration_are_one_line(tmp_path):
+def test_out_naming_a_file_and_an_absurd_calibration_are_one_line(tmp_path, quick_scene, cli):
     (tmp_path / "f").write_text("x")
-    _one_line_error(CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--out", str(tmp_path / "f")]),
+    _one_line_error(cli(["render", "--scene", str(quick_scene), "--out", str(tmp_path / "f")]),
                     "is a file")
     (tmp_path / "huge.csv").write_text("dose_ml,ntu\n0,1e300\n10,1e308\n20,1.7e308\n")
-    _one_line_error(CliRunner().invoke(main, ["medium", "--scene", str(QUICK), "--doses", "0,10",
-                                              "--calibrate", str(tmp_path / "huge.csv")]), "concentration_scale")
+    _one_line_error(cli(["medium", "--scene", str(quick_scene), "--doses", "0,10",
+                         "--calibrate", str(tmp_path / "huge.csv")]), "concentration_scale")
 
 
 # ---- 14: a set too large to plan is refused at once; a long run says how long first ---------------
 
 @pytest.mark.slow
-def test_huge_count_is_refused_before_planning_and_runs_print_an_estimate(tmp_path, variant):
+def test_huge_count_is_refused_before_planning_and_runs_print_an_estimate(tmp_path, variant, quick_scene, cli):
     import resource
     from simscatter.capture import estimate
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.monotonic()
-    r = CliRunner().invoke(main, ["pretrain", "--scene", str(QUICK), "--objects", "sphere", "--count", "100000000",
-                                  "--out", str(tmp_path / "out")])
+    r = cli(["pretrain", "--scene", str(quick_scene), "--objects", "sphere", "--count", "100000000",
+             "--out", str(tmp_path / "out")])
     _one_line_error(r, "GiB to plan")
     assert time.monotonic() - t0 < 10 and resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 200_000
     assert not (tmp_path / "out").exists()
     seconds, line = estimate(1, 1224, 1024, 2**20, 2)  # --spp 2^20 at full size: days, and it says so
     assert seconds > 30 * 86400 and "2^20" not in line and "1048576 spp" in line
-    r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front",
-                                  "--doses", "0,30", "--out", str(tmp_path / "small")] + TINY)
+    r = cli(["sweep", "--scene", str(quick_scene), "--objects", "sphere", "--views", "front",
+             "--doses", "0,30", "--out", str(tmp_path / "small")] + TINY)
     assert r.exit_code == 0 and "2 samples at 16x14 px, 4 spp: roughly 0:00:0" in r.output, r.output

@@ -3,14 +3,10 @@ import json
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from simscatter import optics
-from simscatter.cli import main
 from simscatter.config import SpecError
 from simscatter.medium import RENDER_WAVELENGTH_NM, coefficients
-
-from conftest import DEFAULT, QUICK
 
 
 @pytest.mark.slow
@@ -62,12 +58,14 @@ def test_unknown_stock(quick_spec):
         coefficients(quick_spec.with_overrides({"medium.stock": "mayonnaise"}), 10.0)
 
 
-def _medium(args):
-    return CliRunner().invoke(main, ["medium", "--scene", str(DEFAULT), *args])
+@pytest.fixture(scope="session")
+def medium(cli, default_scene):
+    """``medium(args)``: ``simscatter medium --scene scenes/mus_polar3d.toml args``."""
+    return lambda args: cli(["medium", "--scene", str(default_scene), *args])
 
 
-def test_medium_command_table_and_plot(tmp_path):
-    r = _medium(["--plot", str(tmp_path / "m.png")])
+def test_medium_command_table_and_plot(tmp_path, medium):
+    r = medium(["--plot", str(tmp_path / "m.png")])
     assert r.exit_code == 0, r.output
     rows = [l.split() for l in r.stdout.splitlines() if l.strip() and l.split()[0].replace(".", "").isdigit()]
     assert [float(x[0]) for x in rows] == [0, 10, 20, 30, 40, 50, 60]
@@ -76,12 +74,12 @@ def test_medium_command_table_and_plot(tmp_path):
     assert (tmp_path / "m.png").stat().st_size > 10000
 
 
-def test_calibration_recovers_scale_and_offset(tmp_path):
+def test_calibration_recovers_scale_and_offset(tmp_path, medium):
     stk = optics.stock("intralipid20")
     doses = [0, 10, 20, 30, 40, 50, 60]
     csv = tmp_path / "ntu.csv"
     csv.write_text("dose_ml,ntu\n" + "".join(f"{d},{optics.ntu(stk, d, 36000.0, 0.07, 0.8):.6f}\n" for d in doses))
-    r = _medium(["--calibrate", str(csv), "--doses", "0,60"])
+    r = medium(["--calibrate", str(csv), "--doses", "0,60"])
     assert r.exit_code == 0, r.output
     assert "R^2 = 1.000000" in r.stdout
     scale = float(r.stdout.split("concentration_scale = ")[1].split()[0])
@@ -90,26 +88,26 @@ def test_calibration_recovers_scale_and_offset(tmp_path):
 
 @pytest.mark.parametrize("content,needle", [("dose_ml,ntu\n10,abc\n", "ntu"), ("hello\n", "header"),
                                             ("dose_ml,ntu\n10,-5\n20,-9\n30,-20\n", "")])
-def test_bad_calibration_exit_2(tmp_path, content, needle):
+def test_bad_calibration_exit_2(tmp_path, content, needle, medium):
     csv = tmp_path / "ntu.csv"
     csv.write_text(content)
-    r = _medium(["--calibrate", str(csv)])
+    r = medium(["--calibrate", str(csv)])
     assert r.exit_code == 2 and r.stderr.startswith("simscatter: error:") and needle in r.stderr
 
 
-def test_bad_medium_args_exit_2():
-    assert _medium(["--stock", "mayonnaise"]).exit_code == 2
-    assert _medium(["--doses", "10,x"]).exit_code == 2
-    assert _medium(["--doses", "-10"]).exit_code == 2
+def test_bad_medium_args_exit_2(medium):
+    assert medium(["--stock", "mayonnaise"]).exit_code == 2
+    assert medium(["--doses", "10,x"]).exit_code == 2
+    assert medium(["--doses", "-10"]).exit_code == 2
 
 
-def test_sidecar_records_the_medium(tmp_path, variant):
-    r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "20", "--width", "16",
-                                  "--height", "14", "--spp", "1", "--out", str(tmp_path)])
+def test_sidecar_records_the_medium(tmp_path, variant, quick_scene, cli):
+    r = cli(["render", "--scene", str(quick_scene), "--dose-ml", "20", "--width", "16",
+             "--height", "14", "--spp", "1", "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
     side = json.loads((tmp_path / "MuS-Polar3D_Mat" / "Sphere_front_2.json").read_text())
     m = side["medium"]
     assert m["stock"] == "intralipid20" and m["dose_ml"] == 20.0
     assert m["volume_fraction"] > 0 and m["ntu"] > 0
     assert m["summary"]["550_nm"]["sigma_s_per_m"] == pytest.approx(coefficients(
-        __import__("simscatter.config", fromlist=["x"]).load_scene(QUICK), 20.0).at("sigma_s_per_m", 550))
+        __import__("simscatter.config", fromlist=["x"]).load_scene(quick_scene), 20.0).at("sigma_s_per_m", 550))

@@ -121,7 +121,7 @@ def test_load_ntu_csv_bad(tmp_path, text, match):
         optics.load_ntu_csv(tmp_path / "nope.csv")
 
 
-def test_default_curve():
+def test_default_curve(default_scene):
     c = optics.default_turbidity_curve()
     np.testing.assert_array_equal(c.dose_ml, [0, 10, 20, 30, 40, 50, 60])
     assert c.stock_name == "intralipid20" and c.water_volume_ml == 36000.0
@@ -133,8 +133,7 @@ def test_default_curve():
     assert mo.sigma_t_per_m[0] == pytest.approx(7.0, rel=0.02)
     # one rig: the curve is the default scene's
     from simscatter.config import load_scene
-    from conftest import DEFAULT
-    spec = load_scene(DEFAULT)
+    spec = load_scene(default_scene)
     assert (c.concentration_scale, c.water_volume_ml, c.stock_name) == (
         spec.medium.concentration_scale, spec.water_volume_ml, spec.medium.stock)
     # calibrating on the default curve gives its own scale back

@@ -99,12 +99,8 @@ def test_bad_responses_are_refused(tmp_path):
     assert wl[0] == 360 and wl[-1] == 830 and r.max() == pytest.approx(1.0, abs=1e-3)
 
 
-def test_a_missing_response_file_is_bad_input(tmp_path):
-    from click.testing import CliRunner
-    from simscatter.cli import main
-    from conftest import QUICK
-    scene = tmp_path / "s.toml"
-    scene.write_text(f'base = "{QUICK}"\nname = "x"\n[camera]\nspectral_response = "nope.csv"\n')
-    r = CliRunner().invoke(main, ["render", "--scene", str(scene), "--dose-ml", "10", "--out", str(tmp_path / "o")])
+def test_a_missing_response_file_is_bad_input(tmp_path, cli, scene_file):
+    scene = scene_file('[camera]\nspectral_response = "nope.csv"\n')
+    r = cli(["render", "--scene", str(scene), "--dose-ml", "10", "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "spectral response 'nope.csv' not found" in r.output
     assert not any((tmp_path / "o").rglob("*.mat"))

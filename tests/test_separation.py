@@ -2,11 +2,7 @@
 import numpy as np
 import pytest
 import scipy.io
-from click.testing import CliRunner
 
-from simscatter.cli import main
-
-from conftest import QUICK
 
 
 @pytest.mark.slow
@@ -29,9 +25,9 @@ def test_parts_add_up_to_the_full_render(variant, quick_spec):
 
 
 @pytest.mark.slow
-def test_render_separate_writes_the_keys(variant, tmp_path):
-    r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "30", "--index", "1", "--width", "24",
-                                  "--height", "20", "--spp", "4", "--separate", "--exr", "--out", str(tmp_path)])
+def test_render_separate_writes_the_keys(variant, tmp_path, quick_scene, cli):
+    r = cli(["render", "--scene", str(quick_scene), "--dose-ml", "30", "--index", "1", "--width", "24",
+             "--height", "20", "--spp", "4", "--separate", "--exr", "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
     assert sorted(p.name for p in (tmp_path / "MuS-Polar3D_EXR").iterdir()) == ["Sphere_front_0.exr", "Sphere_front_1.exr"]
     for name in ("Sphere_front_1", "Sphere_front_0"):

@@ -95,7 +95,7 @@ def test_bad_ranges_are_refused(tmp_path):
 
 
 @pytest.mark.slow
-def test_mesh_vertex_colours_become_the_albedo(tmp_path, variant):
+def test_mesh_vertex_colours_become_the_albedo(tmp_path, variant, cli, scene_file):
     """A sphere coloured bright on its right half and dark on its left renders that way; with
     object.albedo = "material" the colours are ignored."""
     import json
@@ -103,10 +103,7 @@ def test_mesh_vertex_colours_become_the_albedo(tmp_path, variant):
     import numpy as np
     import scipy.io
     import trimesh
-    from click.testing import CliRunner
-    from simscatter.cli import main
     from simscatter.shapes import vertex_albedo
-    from conftest import QUICK
     m = trimesh.creation.icosphere(4)
     right = m.vertices[:, 0] > 0
     m.visual.vertex_colors = np.where(right[:, None], [[230, 230, 230, 255]], [[40, 40, 40, 255]]).astype(np.uint8)
@@ -116,10 +113,9 @@ def test_mesh_vertex_colours_become_the_albedo(tmp_path, variant):
     assert vertex_albedo(trimesh.creation.icosphere(2)) is None                # no colours: the material's
     ratios = {}
     for albedo in ("mesh", "material"):
-        scene = tmp_path / f"{albedo}.toml"
-        scene.write_text(f'base = "{QUICK}"\nname = "t"\n[object]\nshape = "two_tone.ply"\nalbedo = "{albedo}"\n')
+        scene = scene_file(f'[object]\nshape = "two_tone.ply"\nalbedo = "{albedo}"\n', path=tmp_path / f"{albedo}.toml")
         out = tmp_path / albedo
-        r = CliRunner().invoke(main, ["render", "--scene", str(scene), "--dose-ml", "0", "--spp", "16", "--out", str(out)])
+        r = cli(["render", "--scene", str(scene), "--dose-ml", "0", "--spp", "16", "--out", str(out)])
         assert r.exit_code == 0, r.output
         mat = scipy.io.loadmat(out / "MuS-Polar3D_Mat" / "TwoTone_front_0.mat")
         img, mask = mat["images"].mean(-1), mat["mask"].astype(bool)

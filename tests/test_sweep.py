@@ -15,17 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.io
-from click.testing import CliRunner
 
-from simscatter.cli import main
 from simscatter.config import SpecError
 from simscatter.sweep import plan as P
 
-from conftest import QUICK
-
 TINY = ["--width", "24", "--height", "20", "--spp", "4"]
-SWEEP = ["sweep", "--scene", str(QUICK), "--objects", "sphere,vase:glazed_ceramic", "--views", "front,left",
-         "--doses", "0,30,60", "--seed", "11"] + TINY
+SWEEP_ARGS = ["--objects", "sphere,vase:glazed_ceramic", "--views", "front,left",
+              "--doses", "0,30,60", "--seed", "11"] + TINY
 NAMES = [f"{o}_{v}_{k}" for o in ("Sphere", "Vase") for v in ("front", "left") for k in range(3)]
 
 
@@ -39,14 +35,22 @@ def tree(d: Path) -> dict:
     return out
 
 
-def _sweep(out, *extra):
-    return CliRunner().invoke(main, SWEEP + ["--out", str(out), *extra])
+@pytest.fixture(scope="session")
+def sweep_cmd(quick_scene):
+    """The tiny sweep's command line, without --out."""
+    return ["sweep", "--scene", str(quick_scene)] + SWEEP_ARGS
+
+
+@pytest.fixture(scope="session")
+def run_sweep(sweep_cmd, cli):
+    """``run_sweep(out, *extra)``: the tiny sweep into ``out``."""
+    return lambda out, *extra: cli(sweep_cmd + ["--out", str(out), *extra])
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory, variant):
+def reference(tmp_path_factory, variant, run_sweep):
     out = tmp_path_factory.mktemp("sweep") / "ref"
-    r = _sweep(out)
+    r = run_sweep(out)
     assert r.exit_code == 0, r.output
     return out
 
@@ -67,10 +71,10 @@ def test_seed_is_derived_stably():
     assert len({P.derive_seed(11, o, v, k) for o in ("A", "B") for v in ("front", "top") for k in (0, 1)}) == 8
 
 
-def test_correlated_doses_share_the_render_seed():
+def test_correlated_doses_share_the_render_seed(quick_scene):
     objs = P.parse_objects("sphere", "resin")
-    corr = P.plan_sweep(str(QUICK), objs, views=["front"], base_overrides={}, global_seed=3)
-    ind = P.plan_sweep(str(QUICK), objs, views=["front"], base_overrides={}, global_seed=3, correlated=False)
+    corr = P.plan_sweep(str(quick_scene), objs, views=["front"], base_overrides={}, global_seed=3)
+    ind = P.plan_sweep(str(quick_scene), objs, views=["front"], base_overrides={}, global_seed=3, correlated=False)
     assert len({s.seed for s in corr.jobs[0].samples}) == 1
     assert len({s.seed for s in ind.jobs[0].samples}) == len(ind.jobs[0].samples)
     assert corr.jobs[0].samples[0].seed == ind.jobs[0].samples[0].seed
@@ -99,15 +103,15 @@ def test_objects_folder_table(tmp_path):
         P.parse_objects(str(tmp_path), "resin")
 
 
-def test_pretrain_subset_regenerates_the_same_jobs():
+def test_pretrain_subset_regenerates_the_same_jobs(quick_scene):
     objs = P.parse_objects("sphere,torus:unglazed_ceramic", "resin")
-    a = P.plan_pretrain(str(QUICK), objs, count=3, base_overrides={}, global_seed=2)
-    b = P.plan_pretrain(str(QUICK), objs, count=2, base_overrides={}, global_seed=2)
+    a = P.plan_pretrain(str(quick_scene), objs, count=3, base_overrides={}, global_seed=2)
+    b = P.plan_pretrain(str(quick_scene), objs, count=2, base_overrides={}, global_seed=2)
     assert a.jobs[:2] == b.jobs
     ex = [json.loads(j.extra)["sampled"] for j in a.jobs]
     assert len({e["dose_ml"] for e in ex}) == 3 and all(5 <= e["dose_ml"] <= 60 for e in ex)
     assert dict(a.jobs[1].material_params).keys() == {"diffuse_albedo", "ior", "roughness", "specular_weight"}
-    many = P.plan_pretrain(str(QUICK), objs, count=200, base_overrides={}, global_seed=2)
+    many = P.plan_pretrain(str(quick_scene), objs, count=200, base_overrides={}, global_seed=2)
     levels = [json.loads(j.extra)["sampled"]["scene_overrides"]["object.texture"] for j in many.jobs]
     share = {lv: levels.count(lv) / len(levels) for lv in P.PRETRAIN_TEXTURE_LEVELS}
     for lv, p in P.PRETRAIN_TEXTURE_LEVELS.items():  # the real dataset's shares, within 3.5 sigma
@@ -116,9 +120,9 @@ def test_pretrain_subset_regenerates_the_same_jobs():
     assert len(seeds) == 200  # every pretraining object gets its own pattern
 
 
-def test_sweep_gives_each_object_one_texture_pattern():
+def test_sweep_gives_each_object_one_texture_pattern(quick_scene):
     objs = P.parse_objects("sphere,torus", "resin")
-    plan = P.plan_sweep(str(QUICK), objs, views=["front", "left"], base_overrides={}, global_seed=5)
+    plan = P.plan_sweep(str(quick_scene), objs, views=["front", "left"], base_overrides={}, global_seed=5)
     seed_of = {}
     for j in plan.jobs:
         seed_of.setdefault(j.object, set()).add(dict(j.overrides)["object.texture_seed"])
@@ -192,22 +196,22 @@ def test_doses_reuse_clean_and_ground_truth(reference):
 
 
 @pytest.mark.slow
-def test_rerun_verifies_and_redoes_a_damaged_sample(reference, tmp_path):
+def test_rerun_verifies_and_redoes_a_damaged_sample(reference, tmp_path, run_sweep):
     import shutil
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
     (out / "MuS-Polar3D_Pol" / "Sphere_left_1" / "45.png").write_bytes(b"damaged")
     (out / "MuS-Polar3D_Mat" / "Vase_front_2.mat").unlink()
-    r = _sweep(out)
+    r = run_sweep(out)
     assert r.exit_code == 0, r.output
     assert "10 already done, 2 rendered" in r.output
     assert tree(out) == tree(reference)
 
 
 @pytest.mark.slow
-def test_kill_9_and_resume_gives_the_same_tree(reference, tmp_path):
+def test_kill_9_and_resume_gives_the_same_tree(reference, tmp_path, run_sweep, sweep_cmd):
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "simscatter.cli"] + SWEEP + ["--out", str(out)]
+    cmd = [sys.executable, "-m", "simscatter.cli"] + sweep_cmd + ["--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     journal = out / ".simscatter" / "journal.jsonl"
     t0 = time.time()
@@ -219,27 +223,27 @@ def test_kill_9_and_resume_gives_the_same_tree(reference, tmp_path):
     proc.wait()
     assert journal.exists()
     assert not (out / "manifest.csv").exists(), "the run finished before the kill: the test proves nothing"
-    r = _sweep(out)
+    r = run_sweep(out)
     assert r.exit_code == 0, r.output
     assert tree(out) == tree(reference)
     assert not [p for p in out.rglob(".staging-*")]
 
 
-def test_second_run_on_the_same_folder_is_refused(tmp_path, variant):
+def test_second_run_on_the_same_folder_is_refused(tmp_path, variant, run_sweep):
     out = tmp_path / "locked"
     (out / ".simscatter").mkdir(parents=True)
     fd = os.open(out / ".simscatter" / "lock", os.O_RDWR | os.O_CREAT)
     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     os.pwrite(fd, b"4242\n", 0)
     try:
-        r = _sweep(out)
+        r = run_sweep(out)
     finally:
         os.close(fd)
     assert r.exit_code == 2 and "another simscatter run (pid 4242)" in r.output
     assert not (out / "MuS-Polar3D_Mat").exists()
 
 
-def test_broken_mesh_fails_its_samples_the_rest_go_on(tmp_path, variant):
+def test_broken_mesh_fails_its_samples_the_rest_go_on(tmp_path, variant, quick_scene, cli):
     import trimesh
     objs = tmp_path / "objs"
     objs.mkdir()
@@ -247,8 +251,8 @@ def test_broken_mesh_fails_its_samples_the_rest_go_on(tmp_path, variant):
     (objs / "junk.stl").write_bytes(b"solid x\n garbage garbage\n")
     (objs / "objects.csv").write_text("file,material\nball.ply,resin\njunk.stl,glazed_ceramic\n")
     out = tmp_path / "out"
-    r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", str(objs), "--views", "front",
-                                  "--doses", "0,30", "--out", str(out)] + TINY)
+    r = cli(["sweep", "--scene", str(quick_scene), "--objects", str(objs), "--views", "front",
+             "--doses", "0,30", "--out", str(out)] + TINY)
     assert r.exit_code == 1, r.output
     assert "2 of 4 samples failed" in r.output
     man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
@@ -269,28 +273,28 @@ def test_broken_mesh_fails_its_samples_the_rest_go_on(tmp_path, variant):
     (["--split", "8:1"], "three ratios"),
     (["--workers", "0"], "--workers = 0 must be >= 1"),
 ])
-def test_bad_input_exit_2_nothing_written(tmp_path, extra, needle):
+def test_bad_input_exit_2_nothing_written(tmp_path, extra, needle, cli, sweep_cmd):
     out = tmp_path / "bad"
-    r = CliRunner().invoke(main, SWEEP + extra + ["--out", str(out)])
+    r = cli(sweep_cmd + extra + ["--out", str(out)])
     assert r.exit_code == 2, r.output
     assert needle in r.output and "simscatter: error:" in r.output
     assert not out.exists()
 
 
 @pytest.mark.slow
-def test_other_inputs_into_a_finished_folder_are_refused(reference, tmp_path):
+def test_other_inputs_into_a_finished_folder_are_refused(reference, tmp_path, cli, sweep_cmd):
     import shutil
     out = tmp_path / "other"
     shutil.copytree(reference, out)
-    r = CliRunner().invoke(main, SWEEP[:-1] + ["8", "--out", str(out)])  # --spp 8
+    r = cli(sweep_cmd[:-1] + ["8", "--out", str(out)])  # --spp 8
     assert r.exit_code == 2 and "holds a sweep with other inputs" in r.output
 
 
 @pytest.mark.slow
-def test_pretrain_records_the_sampled_parameters(tmp_path, variant):
+def test_pretrain_records_the_sampled_parameters(tmp_path, variant, quick_scene, cli):
     out = tmp_path / "pre"
-    r = CliRunner().invoke(main, ["pretrain", "--scene", str(QUICK), "--objects", "sphere,torus:unglazed_ceramic",
-                                  "--count", "2", "--seed", "9", "--out", str(out)] + TINY)
+    r = cli(["pretrain", "--scene", str(quick_scene), "--objects", "sphere,torus:unglazed_ceramic",
+             "--count", "2", "--seed", "9", "--out", str(out)] + TINY)
     assert r.exit_code == 0, r.output
     lst = [row[0] for row in _rows(out / "all_list_withoutcleanwater.csv")[1:]]
     assert len(lst) == 2 and lst[0].startswith("Sphere00000_") and lst[1].startswith("Torus00001_")
@@ -317,10 +321,10 @@ def _die_once(marker_dir, job, out, skip=(), threads=None, on_sample=None):
 
 
 @pytest.mark.slow
-def test_process_pool_same_bytes_and_dead_worker_retried(reference, tmp_path):
+def test_process_pool_same_bytes_and_dead_worker_retried(reference, tmp_path, quick_scene):
     from simscatter.sweep.executors import ProcessPool
     from simscatter.sweep.run import run_plan
-    plan = P.plan_sweep(str(QUICK), P.parse_objects("sphere,vase:glazed_ceramic", "resin"), views=["front", "left"],
+    plan = P.plan_sweep(str(quick_scene), P.parse_objects("sphere,vase:glazed_ceramic", "resin"), views=["front", "left"],
                         base_overrides={"render.width_px": 24, "render.height_px": 20, "render.spp": 4,
                                         "render.seed": 11, "medium.dose_levels_ml": [0.0, 30.0, 60.0]},
                         global_seed=11)
@@ -335,23 +339,23 @@ def test_process_pool_same_bytes_and_dead_worker_retried(reference, tmp_path):
 
 
 @pytest.mark.slow
-def test_two_worker_local_cluster_same_bytes(reference, tmp_path):
+def test_two_worker_local_cluster_same_bytes(reference, tmp_path, run_sweep):
     pytest.importorskip("dask.distributed")
     out = tmp_path / "dask"
-    r = _sweep(out, "--workers", "2", "--executor", "dask")
+    r = run_sweep(out, "--workers", "2", "--executor", "dask")
     assert r.exit_code == 0, r.output
     assert "dask" in r.output
     assert tree(out) == tree(reference)
 
 
 @pytest.mark.slow
-def test_dask_worker_that_dies_has_its_job_retried(tmp_path, variant):
+def test_dask_worker_that_dies_has_its_job_retried(tmp_path, variant, quick_scene):
     pytest.importorskip("dask.distributed")
     import cloudpickle
     from simscatter.sweep.executors import DaskExecutor
     from simscatter.sweep.run import run_plan
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
-    plan = P.plan_sweep(str(QUICK), P.parse_objects("sphere", "resin"), views=["front"],
+    plan = P.plan_sweep(str(quick_scene), P.parse_objects("sphere", "resin"), views=["front"],
                         base_overrides={"render.width_px": 16, "render.height_px": 14, "render.spp": 4,
                                         "medium.dose_levels_ml": [0.0, 30.0]}, global_seed=1)
     (tmp_path / "m").mkdir()
@@ -362,34 +366,34 @@ def test_dask_worker_that_dies_has_its_job_retried(tmp_path, variant):
 
 
 @pytest.mark.slow
-def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant):
+def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant, quick_scene, cli):
     """--truth writes the oracle's maps for every turbid sample (checksummed like its other files),
     and `simscatter evaluate` on the sweep then scores the oracle instead of skipping it."""
     out = tmp_path / "t"
-    r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front",
-                                  "--doses", "0,40", "--seed", "3", "--truth", "--out", str(out)] + TINY)
+    r = cli(["sweep", "--scene", str(quick_scene), "--objects", "sphere", "--views", "front",
+             "--doses", "0,40", "--seed", "3", "--truth", "--out", str(out)] + TINY)
     assert r.exit_code == 0, r.output
     assert sorted(p.name for p in (out / "MuS-Polar3D_Truth").iterdir()) == ["Sphere_front_1.npz"]
     man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
     assert man["Sphere_front_1"][8] == str(int(man["Sphere_front_0"][8]) + 1)  # one more file
     assert "--truth" in (out / "README.md").read_text() and "--truth True" not in (out / "README.md").read_text()
     ev = tmp_path / "ev"
-    r = CliRunner().invoke(main, ["evaluate", "--dataset", str(out), "--method", "identity", "--method", "oracle",
-                                  "--normals", "none", "--out", str(ev)])
+    r = cli(["evaluate", "--dataset", str(out), "--method", "identity", "--method", "oracle",
+             "--normals", "none", "--out", str(ev)])
     assert r.exit_code == 0, r.output
     report = (ev / "report.md").read_text()
     assert "oracle: skipped" not in report and "| Oracle | skipped |" not in report
 
 
 @pytest.mark.slow
-def test_pretrain_draws_pose_and_can_draw_turbidity_in_ntu(variant):
+def test_pretrain_draws_pose_and_can_draw_turbidity_in_ntu(variant, quick_scene, cli):
     """Pose (yaw, tilt) is drawn in its ranges; with an NTU range each sample's dose is the one at
     which the scene's turbidity curve reads the drawn NTU."""
     from simscatter.config import load_scene
     from simscatter.medium import coefficients, dose_for_ntu
     objs = P.parse_objects("sphere", "resin")
-    plan = P.plan_pretrain(str(QUICK), objs, count=40, base_overrides={}, global_seed=4, ntu_range=(2.0, 15.0))
-    spec = load_scene(QUICK)
+    plan = P.plan_pretrain(str(quick_scene), objs, count=40, base_overrides={}, global_seed=4, ntu_range=(2.0, 15.0))
+    spec = load_scene(quick_scene)
     ntus = []
     for j in plan.jobs:
         ov = json.loads(j.extra)["sampled"]["scene_overrides"]
@@ -399,8 +403,8 @@ def test_pretrain_draws_pose_and_can_draw_turbidity_in_ntu(variant):
     assert dose_for_ntu(spec, coefficients(spec, 30.0).ntu) == pytest.approx(30.0, rel=1e-9)
     with pytest.raises(SpecError, match="out of reach|below"):
         dose_for_ntu(spec, -1.0)
-    r = CliRunner().invoke(main, ["pretrain", "--scene", str(QUICK), "--objects", "sphere", "--count", "1",
-                                  "--ntu-range", "5", "--out", "x"])
+    r = cli(["pretrain", "--scene", str(quick_scene), "--objects", "sphere", "--count", "1",
+             "--ntu-range", "5", "--out", "x"])
     assert r.exit_code == 2 and "--ntu-range" in r.output
 
 

@@ -9,13 +9,12 @@ import pytest
 from simscatter.render import variant
 
 N_W, N_G, N_A = 1.3347, 1.525, 1.000277
+pytestmark = pytest.mark.requires_jit  # simscatter_tank is a JIT kernel; the scalar fallback renders with volpath
 
 
 @pytest.fixture(scope="module")
 def mi_dr():
-    info = variant.setup()
-    if not info.is_jit:
-        pytest.skip("simscatter_tank needs a JIT variant (LLVM or CUDA); the scalar fallback renders with volpath")
+    variant.setup()
     import drjit as dr
     import mitsuba as mi
     return mi, dr

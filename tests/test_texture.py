@@ -8,8 +8,6 @@ from simscatter import texture as T
 from simscatter.config import SpecError, load_scene
 from simscatter.shapes import builtin, normalise
 
-from conftest import DEFAULT, QUICK
-
 
 @pytest.mark.parametrize("slope_dn", [1, 2, 3])
 def test_lbp_variance_of_a_ramp_is_half_the_slope_squared(slope_dn):
@@ -59,13 +57,13 @@ def test_subdivision_keeps_the_shape_and_its_smooth_normals():
 
 
 @pytest.fixture(scope="module")
-def rig_traces(variant):
+def rig_traces(variant, default_scene):
     """Each level's albedo on two built-ins, and their ground truth at the dataset's 1224 x 1024: the
     sphere and the blob span the spread of the statistic among the built-in shapes (front view:
     no rotation, so the mesh's object frame is the world's)."""
     from simscatter.materials import load_material
     from simscatter.simulate import Shot
-    spec = load_scene(DEFAULT)
+    spec = load_scene(default_scene)
     mat = load_material("resin")
     out = []
     for shape in ("sphere", "blob"):
@@ -94,21 +92,19 @@ def test_texture_levels_fall_in_the_papers_lbp_ranges(rig_traces):
         assert T.lbp_mean(T.imaged_albedo(world, plain, gt.point_m, gt.face_index), gt.mask) == 0.0
 
 
-def test_bad_texture_level_is_refused(tmp_path):
-    bad = tmp_path / "s.toml"
-    bad.write_text(f'base = "{QUICK}"\nname = "t"\n[object]\ntexture = "shiny"\n')
+def test_bad_texture_level_is_refused(tmp_path, scene_file):
+    bad = scene_file('[object]\ntexture = "shiny"\n')
     with pytest.raises(SpecError, match="object.texture"):
         load_scene(bad)
 
 
 @pytest.mark.slow
-def test_textured_capture_records_its_level(tmp_path, variant):
+def test_textured_capture_records_its_level(tmp_path, variant, scene_file):
     """A capture with a texture: the sidecar names the level, the seed and the measured statistic;
     the same texture_seed gives the same pattern in another view (it belongs to the object)."""
     import subprocess
     import sys
-    scene = tmp_path / "t.toml"
-    scene.write_text(f'base = "{QUICK}"\nname = "t"\n[object]\ntexture = "rich"\ntexture_seed = 7\n')
+    scene = scene_file('[object]\ntexture = "rich"\ntexture_seed = 7\n')
     for view in ("front", "left"):
         r = subprocess.run([sys.executable, "-m", "simscatter.cli", "render", "--scene", str(scene),
                             "--dose-ml", "0", "--view", view, "--width", "48", "--height", "40",

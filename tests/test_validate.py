@@ -1,15 +1,12 @@
 """The validation suite: Beer-Lambert (short), Malus' law, the validate command's report and bad input."""
 import numpy as np
 import pytest
-from click.testing import CliRunner
-
-from tests.conftest import DEFAULT
 
 
 @pytest.fixture(scope="module")
-def rig():
+def rig(default_scene):
     from simscatter.config import load_scene
-    return load_scene(DEFAULT)
+    return load_scene(default_scene)
 
 
 @pytest.mark.slow
@@ -59,11 +56,10 @@ def test_malus_check_would_see_a_wrong_leak(monkeypatch):
 
 
 @pytest.mark.slow
-def test_validate_command_writes_the_report(variant, tmp_path):
-    from simscatter.cli import main
+def test_validate_command_writes_the_report(variant, tmp_path, default_scene, cli):
     out = tmp_path / "val"
-    r = CliRunner().invoke(main, ["validate", "--scene", str(DEFAULT), "--out", str(out), "--quick",
-                                  "--doses", "30", "--width", "8", "--height", "7", "--spp", "256"])
+    r = cli(["validate", "--scene", str(default_scene), "--out", str(out), "--quick",
+             "--doses", "30", "--width", "8", "--height", "7", "--spp", "256"])
     assert r.exit_code == 0, r.output
     for name in ("report.md", "eq1_per_dose.csv", "beer_lambert.csv", "malus.csv", "summary.png", "dose_30ml.png",
                  "results.json", "schechner_karpel.csv", "eq1_rig_lights.csv"):
@@ -81,10 +77,9 @@ def test_validate_command_writes_the_report(variant, tmp_path):
     (["--seeds", "1"], "--seeds = 1 must be >= 2"),
     (["--width", "0"], "--width = 0 must be >= 1"),
 ])
-def test_bad_input_is_exit_2_and_writes_nothing(tmp_path, args, msg):
-    from simscatter.cli import main
+def test_bad_input_is_exit_2_and_writes_nothing(tmp_path, args, msg, default_scene, cli):
     out = tmp_path / "val"
-    r = CliRunner().invoke(main, ["validate", "--scene", str(DEFAULT), "--out", str(out)] + args)
+    r = cli(["validate", "--scene", str(default_scene), "--out", str(out)] + args)
     assert r.exit_code == 2
     assert r.output.strip().splitlines() == [f"simscatter: error: {r.output.split('error: ', 1)[1].strip()}"]
     assert msg in r.output

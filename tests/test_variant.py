@@ -9,8 +9,6 @@ import scipy.io
 
 from simscatter.render.llvm import _major, find_libllvm
 
-from conftest import QUICK
-
 
 def test_llvm_version_parsing():
     assert _major("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
@@ -44,8 +42,8 @@ def test_no_usable_llvm_falls_back_to_scalar_and_says_so(tmp_path):
 
 
 @pytest.mark.slow
-def test_scalar_ground_truth_equals_llvm(tmp_path, variant):
-    args = ["render", "--scene", str(QUICK), "--dose-ml", "0", "--width", "24", "--height", "20", "--spp", "1"]
+def test_scalar_ground_truth_equals_llvm(tmp_path, variant, quick_scene):
+    args = ["render", "--scene", str(quick_scene), "--dose-ml", "0", "--width", "24", "--height", "20", "--spp", "1"]
     r1 = _cli([*args, "--out", str(tmp_path / "s")], {"SIMSCATTER_VARIANT": "scalar_spectral_polarized"})
     assert r1.returncode == 0, r1.stderr
     r2 = _cli([*args, "--out", str(tmp_path / "j")], {})
