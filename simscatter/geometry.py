@@ -15,6 +15,9 @@ from .config import SceneSpec
 
 AIR_IOR = 1.000277
 BACKDROP_IOR = 1.5
+#: the ids of the rig's shapes in every scene (render/scene.py builds them; the integrators and the
+#: ground-truth trace look the shapes up by them)
+OBJECT_ID, WATER_ID, GLASS_ID, BACKDROP_ID, CEILING_ID = "object", "tank_water", "tank_glass", "backdrop", "ceiling"
 
 
 @dataclass(frozen=True)

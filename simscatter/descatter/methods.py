@@ -55,6 +55,7 @@ from scipy import ndimage
 
 from .. import polar
 from ..config import SpecError
+from ..writers.truth import TruthMaps
 
 # --------------------------------------------------------------------------- Schechner & Karpel
 

@@ -10,8 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import AIR_IOR, CameraGeometry
-from .scene import GLASS_ID, OBJECT_ID, WATER_ID
+from ..geometry import AIR_IOR, GLASS_ID, OBJECT_ID, WATER_ID, CameraGeometry
 
 MAX_INTERFACES = 12
 

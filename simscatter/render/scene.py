@@ -14,15 +14,25 @@ import numpy as np
 import trimesh
 
 from ..config import SceneSpec
-from ..geometry import AIR_IOR, BACKDROP_IOR, CameraGeometry, backdrop_geometry, camera_geometry, place_object  # noqa: F401
+from ..geometry import (  # noqa: F401 (AIR_IOR, BACKDROP_IOR, the ids: re-exported)
+    AIR_IOR,
+    BACKDROP_ID,
+    BACKDROP_IOR,
+    CEILING_ID,
+    GLASS_ID,
+    OBJECT_ID,
+    WATER_ID,
+    CameraGeometry,
+    backdrop_geometry,
+    camera_geometry,
+    place_object,
+)
 from ..materials import MaterialSpec, bsdf_dict, check_scene_dict
 from ..medium import MediumCoefficients
 from ..spectra import radiance_dict
 from . import phase, sensor, tank
 from .stokes import LUMINANCE
 
-#: the scene dict's shape ids, which the integrators and the ground-truth trace look shapes up by
-OBJECT_ID, WATER_ID, GLASS_ID, BACKDROP_ID, CEILING_ID = "object", "tank_water", "tank_glass", "backdrop", "ceiling"
 
 
 def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None,

@@ -26,7 +26,7 @@ import functools
 
 import numpy as np
 
-from .scene import BACKDROP_ID, CEILING_ID, GLASS_ID, WATER_ID
+from ..geometry import BACKDROP_ID, CEILING_ID, GLASS_ID, WATER_ID
 
 PLUGIN = "simscatter_single"
 MAX_SEGMENTS = 16

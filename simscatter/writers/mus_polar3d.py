@@ -15,6 +15,9 @@ Everything is first written to a staging folder inside the output directory, the
 (the .mat last); a failure removes the staging folder, so no half-written sample is ever left.
 Output is byte-identical for identical inputs: no timestamps anywhere (the .mat header's
 "Created on" text is fixed).
+
+``cap`` below is a :class:`simscatter.capture.Capture`: the writer reads its arrays and metadata and
+imports nothing above the file formats (it runs no capture).
 """
 from __future__ import annotations
 
@@ -23,7 +26,6 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.io
@@ -32,9 +34,6 @@ from PIL import Image
 from .. import polar, priors
 from .._atomic import staging_dir
 from . import exr as _exr
-
-if TYPE_CHECKING:  # the writer takes a capture's data; it does not run one
-    from ..capture import Capture
 
 POL_DIR, MAT_DIR, RAW_DIR = "MuS-Polar3D_Pol", "MuS-Polar3D_Mat", "MuS-Polar3D_Raw"
 EXR_DIR = "MuS-Polar3D_EXR"
@@ -55,7 +54,7 @@ def normal_to_u8(normal_cam: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(mask[..., None], enc, 0).astype(np.uint8)
 
 
-def mat_bytes(cap: Capture) -> bytes:
+def mat_bytes(cap) -> bytes:
     """The sample's .mat: the keys the authors' loaders read, the polarization priors
     (:mod:`simscatter.priors`) and the depth."""
     imgs = cap.images.astype(np.float32)
@@ -103,11 +102,11 @@ def _jsonable(x):
     return x
 
 
-def sidecar_bytes(cap: Capture) -> bytes:
+def sidecar_bytes(cap) -> bytes:
     return (json.dumps(_jsonable(cap.metadata), indent=2, sort_keys=True, allow_nan=False) + "\n").encode()
 
 
-def raw_image(cap: Capture) -> tuple[str, Image.Image]:
+def raw_image(cap) -> tuple[str, Image.Image]:
     """The raw mosaic as the dataset's Raw folder has it: 8-bit BMP, or 12-bit values in a 16-bit PNG."""
     if cap.metadata.get("sensor", {}).get("mosaic") == "png12":
         dn = np.round(np.clip(cap.raw, 0.0, 1.0) * 4095.0).astype(np.uint16)
@@ -125,7 +124,7 @@ def _replace_dir(src: Path, dst: Path) -> None:
         os.replace(src, dst)
 
 
-def write_sample(out_dir: str | Path, cap: Capture, exr: bool = False) -> list[Path]:
+def write_sample(out_dir: str | Path, cap, exr: bool = False) -> list[Path]:
     """Write one sample in the dataset layout (with ``exr``, also its Stokes EXR); returns the final paths."""
     out = Path(out_dir)
     if exr and cap.stokes is None:
