@@ -61,7 +61,7 @@ def dose_index(spec: SceneSpec, dose_ml: float, index: int | None = None) -> int
                     "pass --index K to name the sample")
 
 
-#: seconds per pixel x spp of one sample on 2 cores: BENCHMARKS.md "Captures per hour" (sweep path,
+#: seconds per pixel x spp of one sample on 2 cores: BENCHMARKS.md "Sweeps" (sweep path,
 #: 128x107 px, 64 spp: 6.96-7.93 s per sample), the cost taken as linear in pixels x spp and cores
 SECONDS_PER_PX_SPP_2_CORES = 7.45 / (128 * 107 * 64)
 

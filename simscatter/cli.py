@@ -1,4 +1,5 @@
-"""Command line: ``simscatter info``, ``simscatter render`` and ``simscatter medium``.
+"""Command line: ``simscatter info``, ``render``, ``sweep``, ``pretrain``, ``medium``, ``export``,
+``evaluate``, ``table3``, ``calibrate`` and ``validate`` (docs/commands.md).
 
 Bad input (missing or unreadable files, unknown names, out-of-range values, unwritable output)
 prints one line ``simscatter: error: ...`` and exits with code 2, before anything is rendered.

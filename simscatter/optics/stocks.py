@@ -6,7 +6,7 @@ the stock, refractive index n - ik as a function of wavelength) in a host whose 
 (Daimon & Masumura 2007) plus ``host_index_offset``. A stock may carry an empirical scattering fit
 (:class:`MichelsFit`, Michels, Foschum & Kienle 2008) which then replaces the Mie magnitude of
 sigma_s (route "fit"); the Mie tables of its size distribution still give the phase matrix.
-Source tags ([C], [Est]) as defined in README.md, "Source tags".
+Source tags ([C], [Est]) as defined in docs/scene-file.md, "Units and source tags".
 
 Built-in stocks (``STOCK_NAMES``)
 ---------------------------------

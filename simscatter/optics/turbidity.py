@@ -13,7 +13,7 @@ where <s11> is the solid-angle average of the normalised phase function over the
 (single scattering; valid for the dilute samples of a nephelometer cell).
 
 The formazin reference constant (:data:`FORMAZIN_BETA90_PER_NTU` = 4.2e-3 1/(m sr) per NTU) [Est]
-(source tags: README.md, "Source tags")
+(source tags: docs/scene-file.md, "Units and source tags")
 is built from two cited numbers, because NTU are instrument-defined and no absolute beta(90) of
 formazin is published in the sources available here:
 
