@@ -222,3 +222,16 @@ def test_the_base_rule_the_scene_page_states_holds(tmp_path):
     spec = load_scene(tmp_path / "top.toml")
     assert spec.render.spp == 3 and spec.render.seed == 0  # the other [render] keys stay the base's
     assert curve_path(spec) == tmp_path / "curve.csv"  # against top.toml's folder, not sub/ that holds the key
+
+
+def test_the_tests_the_docs_cite_exist():
+    """docs/guarantees.md names the test that holds each guarantee: those tests (and files) exist."""
+    tests = ROOT / "tests"
+    defined = {n.name for p in tests.glob("test_*.py") for n in ast.walk(ast.parse(p.read_text()))
+               if isinstance(n, ast.FunctionDef)}
+    modules = {p.stem for p in tests.glob("test_*.py")}
+    cited = {t for p in PAGES for t in re.findall(r"\btest_[a-z0-9_]+", p.read_text())}
+    assert len(cited - modules) >= 10  # guarantees.md alone cites more than ten
+    assert cited - modules - defined == set()
+    files = {f for p in PAGES for f in re.findall(r"tests/test_[a-z0-9_]+\.py", p.read_text())}
+    assert {f for f in files if not (ROOT / f).is_file()} == set()
