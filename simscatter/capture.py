@@ -8,6 +8,7 @@ water and the same seed; the ground truth (identical for both) is traced once.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import re
 import time
@@ -20,19 +21,9 @@ from .config import SceneSpec, SpecError
 from .denoise import denoise_stokes, sidecar_entry as denoise_entry
 from .materials import MaterialSpec
 from .medium import MediumCoefficients
-from .simulate import (  # noqa: F401 (ObjectInTank, object_in_tank, rendered_spec: re-exported)
-    GroundTruth,
-    ObjectInTank,
-    Shot,
-    backend,
-    develop,
-    object_in_tank,
-    rendered_spec,
-    scene_response,
-)
+from .simulate import GroundTruth, Shot, backend, develop, scene_response
 from .simulate.shot import LUMINANCE
 from .writers import sidecar
-from .writers.sidecar import CONVENTIONS  # noqa: F401 (re-exported: the sidecar's conventions text)
 
 
 @dataclass
@@ -70,7 +61,7 @@ def dose_index(spec: SceneSpec, dose_ml: float, index: int | None = None) -> int
                     "pass --index K to name the sample")
 
 
-#: seconds per pixel x spp of one sample on 2 cores: BENCHMARKS.md "Captures per hour" (sweep path,
+#: seconds per pixel x spp of one sample on 2 cores: BENCHMARKS.md "Sweeps" (sweep path,
 #: 128x107 px, 64 spp: 6.96-7.93 s per sample), the cost taken as linear in pixels x spp and cores
 SECONDS_PER_PX_SPP_2_CORES = 7.45 / (128 * 107 * 64)
 
@@ -103,6 +94,16 @@ def spectrum_effect(spec: SceneSpec, coeffs: MediumCoefficients) -> dict:
 
 def _no_note(*args, **kwargs) -> None:
     pass
+
+
+@contextlib.contextmanager
+def _stage(timings_s: dict, key: str):
+    """Add the wall time [s] of the block to ``timings_s[key]`` (a capture's ``timings_s``)."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings_s[key] = timings_s.get(key, 0.0) + time.perf_counter() - t0
 
 
 def mesh_sha256(mesh) -> str:
@@ -146,6 +147,19 @@ def exposure_gain(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray 
         return camera.auto_gain(camera.analyzer_images(ref, spec.camera.extinction_ratio))
     except ValueError as exc:
         raise SpecError(f"camera.exposure = auto: {exc}") from None
+
+
+def develop_images(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray | None, gain: float,
+                   seed: int, k: int, reference: Capture | None):
+    """Stage: the camera model on the sample's and the clean render (noise seeded from (seed, k, 1) and
+    (seed, 0, 1)): (images, raw, clean_images, clean_raw). Without a clean render the sample is its
+    own reference, or the reference capture's images are reused."""
+    images, raw = develop(spec, stokes, gain, [seed, k, 1])
+    if reference is not None:
+        return images, raw, reference.images, reference.raw
+    if clean_stokes is None:
+        return images, raw, images, raw
+    return (images, raw) + tuple(develop(spec, clean_stokes, gain, [seed, 0, 1]))
 
 
 def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, *,
@@ -197,9 +211,8 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
     paths, and their clean reference: (samples in the order of ``doses_ml``, clean or None, as
     :func:`capture`). One dose renders exactly as :func:`capture` always has; several must share a
     phase matrix (:func:`passes`) and be turbid, and their sidecars say so (``series_pass``)."""
-    t = {}
-    t0 = time.perf_counter()
-    info = backend()
+    t = dict.fromkeys(("scene_build", "clean_render", "stokes_render", "ground_truth"), 0.0)
+    note = progress.note if progress is not None else _no_note
     doses = [float(d) for d in doses_ml]
     ks = [int(k) for k in ks]
     if not doses or len(ks) != len(doses):
@@ -207,59 +220,46 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
     multi = len(doses) > 1
     if multi and min(doses) <= 0:
         raise SpecError("a shared pass holds turbid doses only (clean water renders on its own)")
-    shot = Shot(spec, material, view, doses[0])  # refuses an unknown view
-    if reference is not None and (reference.metadata.get("view") != view or reference.metadata.get("dose_index") != 0):
-        raise ValueError(f"reference {reference.name} is not the clean (k = 0) capture of view '{view}'")
-    placed = shot.placed
-    obj = object_name(label or placed.label)
-    mediums = [shot.medium] + [Shot(spec, material, view, d).medium for d in doses[1:]]
-    clean = shot.clean_medium
-    spp = spp or spec.render.spp
-    render_spec = shot.render_spec
-    t["scene_build"] = time.perf_counter() - t0
-
-    note = progress.note if progress is not None else _no_note
+    with _stage(t, "scene_build"):
+        info = backend()
+        shot = Shot(spec, material, view, doses[0])  # refuses an unknown view
+        if reference is not None and (reference.metadata.get("view") != view
+                                      or reference.metadata.get("dose_index") != 0):
+            raise ValueError(f"reference {reference.name} is not the clean (k = 0) capture of view '{view}'")
+        placed = shot.placed
+        obj = object_name(label or placed.label)
+        mediums = [shot.medium] + [Shot(spec, material, view, d).medium for d in doses[1:]]
+        spp = spp or spec.render.spp
+        render_spec = shot.render_spec
     size = f"{render_spec.width_px}x{render_spec.height_px} px, {spp} spp"
     clean_stokes = None
-    t0 = time.perf_counter()
-    if doses[0] > 0 and clean_reference and reference is None:
-        note(f"rendering the clean-water reference ({size})")
-        clean_stokes = render_clean(shot, seed, spp)
-    t["clean_render"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    scene = shot.series_scene(doses, spp=spp) if multi else shot.scene(spp=spp)
-    eff_spp = shot.sample_count(scene)
-    t["scene_build"] += time.perf_counter() - t0
+    with _stage(t, "clean_render"):
+        if doses[0] > 0 and clean_reference and reference is None:
+            note(f"rendering the clean-water reference ({size})")
+            clean_stokes = render_clean(shot, seed, spp)
+    with _stage(t, "scene_build"):
+        scene = shot.series_scene(doses, spp=spp) if multi else shot.scene(spp=spp)
+        eff_spp = shot.sample_count(scene)
     what = f"the {', '.join(f'{d:g}' for d in doses)} ml samples in one pass" if multi else f"the {doses[0]:g} ml sample"
     # turbid vs clean render: 9.2 s vs 3.3 s at 30 ml (BENCHMARKS.md, phase function cost), so ~3x
     note(f"rendering {what} ({size})", eta_s=3.0 * t["clean_render"] if t["clean_render"] > 0 else None)
-    t0 = time.perf_counter()
-    stokes_all = shot.render_series(scene, seed, eff_spp) if multi else shot.render(scene, seed, eff_spp)[None]
-    t["stokes_render"] = time.perf_counter() - t0
-
+    with _stage(t, "stokes_render"):
+        stokes_all = shot.render_series(scene, seed, eff_spp) if multi else shot.render(scene, seed, eff_spp)[None]
     note(f"rendered in {t['stokes_render']:.1f} s; tracing the ground truth" if reference is None
          else f"rendered in {t['stokes_render']:.1f} s")
-    t0 = time.perf_counter()
-    gt = reference.ground_truth if reference is not None else shot.trace(scene)
-    t["ground_truth"] = time.perf_counter() - t0
+    with _stage(t, "ground_truth"):
+        gt = reference.ground_truth if reference is not None else shot.trace(scene)
     del scene
     texture_meta = measure_texture(shot, gt)
     if spec.render.denoise != "off":
         note(f"denoising ({spec.render.denoise})")
-        t0 = time.perf_counter()
-        stokes_all = np.stack([denoise_stokes(s, spec.render.denoise) for s in stokes_all])
-        if clean_stokes is not None:
-            clean_stokes = denoise_stokes(clean_stokes, spec.render.denoise)
-        t["denoise"] = time.perf_counter() - t0
-
+        with _stage(t, "denoise"):
+            stokes_all = np.stack([denoise_stokes(s, spec.render.denoise) for s in stokes_all])
+            if clean_stokes is not None:
+                clean_stokes = denoise_stokes(clean_stokes, spec.render.denoise)
     gain = exposure_gain(spec, stokes_all[0], clean_stokes, reference)
-    developed = [develop(spec, s, gain, [seed, k, 1]) for s, k in zip(stokes_all, ks)]
-    if reference is not None:
-        clean_images, clean_raw = reference.images, reference.raw
-    else:
-        clean_images, clean_raw = develop(spec, clean_stokes, gain, [seed, 0, 1]) if clean_stokes is not None \
-            else developed[0]
+    images, raw, clean_images, clean_raw = develop_images(spec, stokes_all[0], clean_stokes, gain, seed, ks[0], reference)
+    developed = [(images, raw)] + [develop(spec, st, gain, [seed, k, 1]) for st, k in zip(stokes_all[1:], ks[1:])]
 
     sensor = sidecar.sensor_entry(spec, gain, (render_spec.width_px, render_spec.height_px),
                                   camera.MOSAIC_ANGLES_DEG if developed[0][1] is not None else None)
@@ -278,11 +278,11 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
         m = meta(name, coeffs, k, images)
         if multi:
             m["series_pass"] = {"doses_ml": doses, "k": ks, "seed": seed, "note": SERIES_NOTE}
-        samples.append(Capture(name, images, clean_images if doses[0] > 0 else images, gt, m, t, raw,
+        samples.append(Capture(name, images, clean_images, gt, m, t, raw,
                                stokes.astype(np.float32)))
     ref = None
     if clean_stokes is not None:
         name0 = f"{obj}_{view}_0"
-        ref = Capture(name0, clean_images, clean_images, gt, meta(name0, clean, 0, clean_images), t, clean_raw,
+        ref = Capture(name0, clean_images, clean_images, gt, meta(name0, shot.clean_medium, 0, clean_images), t, clean_raw,
                       clean_stokes.astype(np.float32))
     return samples, ref

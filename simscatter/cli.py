@@ -1,4 +1,5 @@
-"""Command line: ``simscatter info``, ``simscatter render`` and ``simscatter medium``.
+"""Command line: ``simscatter info``, ``render``, ``sweep``, ``pretrain``, ``medium``, ``export``,
+``evaluate``, ``table3``, ``calibrate`` and ``validate`` (docs/commands.md).
 
 Bad input (missing or unreadable files, unknown names, out-of-range values, unwritable output)
 prints one line ``simscatter: error: ...`` and exits with code 2, before anything is rendered.
@@ -171,7 +172,7 @@ def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, he
             clean = clean or ref
             samples += caps
         if separate:
-            from .sweep.worker import add_separation
+            from .separation import add_separation
             for cap in samples + [clean]:
                 if cap is not None:
                     prog.note(f"rendering the diffuse/specular split of {cap.name}")

@@ -6,14 +6,12 @@ import sys
 import numpy as np
 import pytest
 import scipy.io
-from click.testing import CliRunner
 
-from simscatter import polar
-from simscatter.cli import main
+from simscatter import polar, priors
 from simscatter.descatter import methods as Me
 from simscatter.descatter import metrics as M
 from simscatter.descatter import sfp
-from simscatter.descatter.truth import TruthMaps, read_truth, truth_bytes, write_truth
+from simscatter.writers.truth import TruthMaps, read_truth, truth_bytes, write_truth
 
 # ------------------------------------------------------------------------------------------ metrics
 
@@ -150,12 +148,12 @@ def test_load_method_kinds_and_bad_names():
 
 def test_rho_d_matches_atkinson_hancock_and_inverts():
     # n = 1.5 in air at zenith 30/60/70/80 deg: Atkinson & Hancock 2006, Eq. 3 evaluated by hand
-    got = sfp.rho_diffuse(np.radians([30, 60, 70, 80]), 1.5)
+    got = priors.rho_diffuse(np.radians([30, 60, 70, 80]), 1.5)
     np.testing.assert_allclose(got, [0.017, 0.096, 0.155, 0.25], atol=0.004)
     th = np.radians(np.linspace(1, 89, 89))
     n_water = 1.52 / 1.3347
-    np.testing.assert_allclose(sfp.zenith_from_dop(sfp.rho_diffuse(th, n_water), n_water), th, atol=1e-4)
-    ratio = sfp.rho_diffuse(np.radians(60), n_water) / sfp.rho_diffuse(np.radians(60), 1.52)
+    np.testing.assert_allclose(priors.zenith_from_dop(priors.rho_diffuse(th, n_water), n_water), th, atol=1e-4)
+    ratio = priors.rho_diffuse(np.radians(60), n_water) / priors.rho_diffuse(np.radians(60), 1.52)
     assert 1 / 7 < ratio < 1 / 3  # "~5x weaker" underwater
 
 
@@ -168,7 +166,7 @@ def _hemisphere(h=41, w=41, n_rel=1.2):
     z = np.sqrt(np.clip(1 - x * x - y * y, 0, 1))
     n = np.where(mask[..., None], np.stack([x, y, z], axis=-1), 0.0)
     theta, az = np.arccos(np.clip(z, -1, 1)), np.arctan2(y, x)
-    rho = sfp.rho_diffuse(theta, n_rel)
+    rho = priors.rho_diffuse(theta, n_rel)
     s0 = 0.5 * np.ones((h, w))
     s = np.stack([s0, s0 * rho * np.cos(2 * az), s0 * rho * np.sin(2 * az)], axis=-1)
     return polar.four_angles(s), n, mask
@@ -182,7 +180,7 @@ def test_sfp_recovers_a_hemisphere_and_resolves_the_ambiguity_outwards():
     # the ambiguity the other way round would be badly wrong: the check is not vacuous
     flipped = n * np.array([-1, -1, 1])
     assert M.angular_error_deg(flipped, n_true)[mask].mean() > 30
-    assert sfp.relative_ior({"material": {"ior": 1.52}, "scene": {"tank": {"water_ior": 1.3347}}}) == pytest.approx(1.1388, abs=1e-4)
+    assert priors.relative_ior({"material": {"ior": 1.52}, "scene": {"tank": {"water_ior": 1.3347}}}) == pytest.approx(1.1388, abs=1e-4)
 
 
 # ------------------------------------------------------------------------------------------ evaluate
@@ -231,14 +229,14 @@ def _rows(csv_path):
 
 
 @pytest.mark.slow
-def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path):
+def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path, cli):
     ds = _write_dataset(tmp_path / "ds")
     ok_cmd = f'{sys.executable} -c "import numpy, sys; numpy.save(sys.argv[2], numpy.load(sys.argv[1]))" {{input}} {{output}}'
     args = ["evaluate", "--dataset", str(ds), "--out", str(tmp_path / "rep"), "--method", "identity",
             "--method", "oracle", "--method", "schechner_karpel", "--method", "test_descatter:raises",
             "--method", "test_descatter:wrong_shape", "--method", "test_descatter:nans",
             "--method", "false {input} {output}", "--method", ok_cmd]
-    r = CliRunner().invoke(main, args)
+    r = cli(args)
     assert r.exit_code == 0, r.output
     rows = _rows(tmp_path / "rep" / "image_metrics.csv")
     by = {(x["name"], x["method"]): x for x in rows}
@@ -271,12 +269,12 @@ def test_evaluate_reports_failures_per_sample_and_goes_on(tmp_path):
 
 
 @pytest.mark.slow
-def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path):
+def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path, cli):
     ds = _write_dataset(tmp_path / "ds", with_truth=False)
     outs = []
     for i in range(2):
-        r = CliRunner().invoke(main, ["evaluate", "--dataset", str(ds), "--out", str(tmp_path / f"r{i}"),
-                                      "--method", "identity", "--method", "oracle", "--method", "dcp"])
+        r = cli(["evaluate", "--dataset", str(ds), "--out", str(tmp_path / f"r{i}"),
+                 "--method", "identity", "--method", "oracle", "--method", "dcp"])
         assert r.exit_code == 0, r.output
         outs.append({p.relative_to(tmp_path / f"r{i}"): p.read_bytes() for p in sorted((tmp_path / f"r{i}").rglob("*")) if p.is_file()})
     assert outs[0].keys() == outs[1].keys() and len(outs[0]) >= 8
@@ -286,11 +284,11 @@ def test_evaluate_is_byte_identical_and_oracle_skipped_without_truth(tmp_path):
 
 
 @pytest.mark.slow
-def test_enhance_fills_enhanced_images(tmp_path):
+def test_enhance_fills_enhanced_images(tmp_path, cli):
     ds = _write_dataset(tmp_path / "ds")
-    r = CliRunner().invoke(main, ["evaluate", "--dataset", str(ds), "--out", str(tmp_path / "rep"),
-                                  "--method", "identity", "--method", "schechner_karpel", "--normals", "none",
-                                  "--enhance", "schechner_karpel"])
+    r = cli(["evaluate", "--dataset", str(ds), "--out", str(tmp_path / "rep"),
+             "--method", "identity", "--method", "schechner_karpel", "--normals", "none",
+             "--enhance", "schechner_karpel"])
     assert r.exit_code == 0, r.output
     m = scipy.io.loadmat(ds / "MuS-Polar3D_Mat" / "Hemi_front_2.mat")
     mask = m["mask"].astype(bool)
@@ -306,11 +304,11 @@ def test_enhance_fills_enhanced_images(tmp_path):
     (["--dataset", "{ds}", "--method", "identity", "--enhance", "dcp"], "--enhance"),
     (["--dataset", "{ds}", "--normals", "nosuchpredictor"], "unknown method"),
 ])
-def test_bad_input_is_exit_2_and_writes_nothing(tmp_path, args, msg):
+def test_bad_input_is_exit_2_and_writes_nothing(tmp_path, args, msg, cli):
     ds = _write_dataset(tmp_path / "ds")
     out = tmp_path / "rep"
     args = [a.format(tmp=tmp_path, ds=ds) for a in args]
-    r = CliRunner().invoke(main, ["evaluate", *args, "--out", str(out)])
+    r = cli(["evaluate", *args, "--out", str(out)])
     assert r.exit_code == 2
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("simscatter: error:") and msg in lines[0]
@@ -337,7 +335,7 @@ def test_truth_file_round_trip_is_deterministic(tmp_path):
 
 
 def test_oracle_inverts_the_image_model_with_the_object_transmission():
-    from simscatter.descatter.truth import oracle_restore
+    from simscatter.descatter.methods import oracle_restore
     rng = np.random.default_rng(4)
     J = rng.uniform(0.2, 0.6, (5, 6, 4))
     B = rng.uniform(0.0, 0.2, (5, 6, 4))

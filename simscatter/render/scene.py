@@ -14,14 +14,25 @@ import numpy as np
 import trimesh
 
 from ..config import SceneSpec
-from ..geometry import AIR_IOR, BACKDROP_IOR, CameraGeometry, backdrop_geometry, camera_geometry, place_object  # noqa: F401
+from ..geometry import (  # noqa: F401 (AIR_IOR, BACKDROP_IOR, the ids: re-exported)
+    AIR_IOR,
+    BACKDROP_ID,
+    BACKDROP_IOR,
+    CEILING_ID,
+    GLASS_ID,
+    OBJECT_ID,
+    WATER_ID,
+    CameraGeometry,
+    backdrop_geometry,
+    camera_geometry,
+    place_object,
+)
 from ..materials import MaterialSpec, bsdf_dict, check_scene_dict
 from ..medium import MediumCoefficients
 from ..spectra import radiance_dict
 from . import phase, sensor, tank
 from .stokes import LUMINANCE
 
-OBJECT_ID, WATER_ID, GLASS_ID, BACKDROP_ID = "object", "tank_water", "tank_glass", "backdrop"
 
 
 def _mitsuba_mesh(mesh: trimesh.Trimesh, bsdf: dict, vertex_rgb: np.ndarray | None = None,
@@ -132,7 +143,7 @@ def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficien
     }
     lit = spec.lighting
     if lit.ceiling_radiance > 0:  # facing down (-y); null: it emits and neither reflects nor blocks
-        d["ceiling"] = {"type": "rectangle",
+        d[CEILING_ID] = {"type": "rectangle",
                         "to_world": T().translate([0.0, lit.ceiling_height_m, 0.0]).rotate([1, 0, 0], 90)
                                        .scale(0.5 * lit.ceiling_size_m),
                         "emitter": {"type": "area", "radiance": radiance_dict(lit.spectrum, lit.ceiling_radiance)},
@@ -193,7 +204,7 @@ def object_free_dict(spec: SceneSpec, medium: MediumCoefficients, spp: int | Non
     d = scene_dict(spec, load_material(spec.object.material), medium, spp=spp)
     if not lights:
         d.pop("environment", None)
-        d.pop("ceiling", None)
+        d.pop(CEILING_ID, None)
     d[OBJECT_ID] = dict(DUMMY_OBJECT)
     return d
 

@@ -133,11 +133,6 @@ def _class(variant: str):
 
 def register() -> None:
     import mitsuba as mi
-    cls = _class(mi.variant())
-    _register(mi.variant(), cls)
 
-
-@functools.cache
-def _register(variant, cls):
-    import mitsuba as mi
-    mi.register_integrator(PLUGIN, lambda props: cls(props))
+    from .variant import register_plugin
+    register_plugin("integrator", PLUGIN, _class(mi.variant()))

@@ -52,7 +52,7 @@ throughput, as in ``volpath``, but without ``volpath``'s 0.95 cap on the surviva
 the first :data:`RR_CAP_DEPTH` events (:func:`rr_survival`): the water-filled glass box traps light
 by total internal reflection (directions near the box's diagonals reflect at every face), whose
 throughput does not fall, and a 0.95 cap at each of its reflections multiplied the rare surviving
-paths by 0.95^-n (depth-60 paths of weight ~600 in clean water, BENCHMARKS.md).
+paths by 0.95^-n (depth-60 paths of weight ~600 in clean water, docs/experiments.md).
 ``max_depth`` counts scattering and interface events (the connection's two interfaces included),
 -1 = unlimited. Random numbers inside the loop come from a per-path PCG32 seeded by the scene's
 sampler (whose pixel, lens and wavelength samples keep their stratification). Only JIT polarized
@@ -62,9 +62,11 @@ from __future__ import annotations
 
 import functools
 
+from ..geometry import AIR_IOR, CEILING_ID, GLASS_ID, WATER_ID
+
 PLUGIN = "simscatter_tank"
-#: shape ids the integrator reads the tank from (render/scene.py)
-IDS = {"glass": "tank_glass", "water": "tank_water", "ceiling": "ceiling"}
+#: shape ids the integrator reads the tank from (render/scene.py builds them)
+IDS = {"glass": GLASS_ID, "water": WATER_ID, "ceiling": CEILING_ID}
 #: the walls a connection may cross: (axis, sign); the bottom never faces a light above the tank
 WALLS = ((1, 1.0), (0, 1.0), (0, -1.0), (2, 1.0), (2, -1.0))
 NEWTON_STEPS = 4
@@ -534,7 +536,7 @@ def _class(variant: str):
                         return dr.select(scatter, mei.p, si.spawn_ray(d).o)
 
                     # drawn outside the branch: drawn inside it, the noise rose (0.218 -> 0.273 on the
-                    # object at 0 ml, BENCHMARKS.md), most likely because the generator's advance did
+                    # object at 0 ml, docs/experiments.md), most likely because the generator's advance did
                     # not leave the symbolic conditional and later draws repeated these
                     u_y = mi.Point2f(rng.next_float32(), rng.next_float32())
                     u_wall = rng.next_float32()
@@ -662,18 +664,13 @@ def _class(variant: str):
 
 def register() -> None:
     import mitsuba as mi
-    _register(mi.variant(), _class(mi.variant()))
 
-
-@functools.cache
-def _register(variant, cls):
-    import mitsuba as mi
-    mi.register_integrator(PLUGIN, lambda props: cls(props))
+    from .variant import register_plugin
+    register_plugin("integrator", PLUGIN, _class(mi.variant()))
 
 
 def integrator_dict(spec) -> dict:
     """The inner integrator's dict for a scene spec (wrap it with the sensor's response)."""
-    from .scene import AIR_IOR
     return {"type": PLUGIN, "max_depth": spec.render.max_depth, "water_ior": spec.tank.water_ior,
             "glass_ior": spec.tank.glass_ior, "air_ior": AIR_IOR}
 

@@ -8,6 +8,7 @@ import os
 import time
 from pathlib import Path
 
+from ..separation import add_separation
 from ..simulate import set_threads
 from .plan import Job
 from .state import file_sha256
@@ -30,15 +31,6 @@ def _record(s, status: str, seconds: float, files=None, error: str = "") -> dict
 def _error(exc: BaseException) -> str:
     msg = f"{type(exc).__name__}: {exc}".replace("\n", " ").strip()
     return msg[:500]
-
-
-def add_separation(cap, spec, mat, view: str) -> None:
-    """Render the sample's diffuse/specular split into ``cap`` (three more renders)."""
-    from ..separation import CONVENTIONS, compute_separation
-    m = cap.metadata
-    cap.separation = compute_separation(spec, mat, view, m["dose_ml"], seed=m["seed"], spp=m["spp"],
-                                        gain=m["sensor"]["gain_per_radiance"])
-    m["separation"] = {"keys": CONVENTIONS, "module": "simscatter/separation.py"}
 
 
 def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_sample=None) -> list[dict]:
@@ -124,7 +116,7 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
                     add_separation(cap, spec, mat, job.view)
                 written = write_sample(out, cap, exr=job.exr)
                 if job.truth:  # the oracle's t, t_object and B: three more renders (simulate/truth.py)
-                    from ..descatter.truth import write_truth
+                    from ..writers.truth import write_truth
                     from ..simulate.truth import compute_truth
                     maps = compute_truth(spec, mat, job.view, s.dose_ml, seed=s.seed, spp=cap.metadata["spp"],
                                          gain=cap.metadata["sensor"]["gain_per_radiance"])
