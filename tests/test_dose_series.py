@@ -275,3 +275,35 @@ def test_pretrain_several_doses_per_configuration(mi_dr, tmp_path):
     bad = _cli(["pretrain", "--scene", scene, "--objects", "sphere", "--count", "3", "--doses-per-config", "2",
                 "--out", str(tmp_path / "q")] + TINY)
     assert bad.exit_code == 2 and "divide" in bad.output and not (tmp_path / "q").exists()
+
+
+def test_a_second_pass_with_other_doses_pose_and_seed_compiles_no_kernel(mi_dr):
+    """The doses' coefficients reach the kernel as device arrays, not literals: after one pass, a pass
+    over three other doses, another view, yaw and seed launches only kernels already compiled
+    (Dr.Jit's kernel history; the first scene is released first, as captures do: every live phase
+    function instance is part of a kernel's dispatch)."""
+    import gc
+    from simscatter.materials import load_material
+    from simscatter.simulate import Shot
+    mi, dr = mi_dr
+    spec = _quick(**{"render.width_px": 16, "render.height_px": 14})
+    mat = load_material(spec.object.material)
+
+    def launch(spec, view, doses, seed):
+        shot = Shot(spec, mat, view, doses[0])
+        scene = shot.series_scene(doses, spp=4)
+        dr.kernel_history()                       # clears it
+        shot.render_series(scene, seed, 4)
+        hist = dr.kernel_history()
+        del scene
+        gc.collect()
+        return hist
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        first = launch(spec, "front", [10.0, 30.0, 60.0], 1)
+        second = launch(spec.with_overrides({"object.yaw_deg": 33.0}), "left", [20.0, 40.0, 50.0], 5)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert len(second) > 0 and len(first) > 0
+    assert [k for k in second if not k.get("cache_hit", True)] == []
