@@ -90,11 +90,31 @@ def resolve(shape: str, relative_to: str | Path | None = None) -> tuple[trimesh.
     return load_mesh(p), p.stem
 
 
+def _texture_image(visual):
+    """The texture image a textured mesh's material really holds, or None: a material colour alone
+    (an MTL's Kd, a glTF baseColorFactor) and trimesh's stand-in for texture coordinates without a
+    material (a uniform 2x2 image of its default grey 100/255) are not textures."""
+    mat = getattr(visual, "material", None)
+    img = getattr(mat, "image", None)
+    if img is None:
+        img = getattr(mat, "baseColorTexture", None)
+    if img is None:
+        return None
+    if img.size == (2, 2):
+        from trimesh.visual.material import color_image
+        if np.array_equal(np.asarray(img.convert("RGBA")), np.asarray(color_image())):
+            return None
+    return img
+
+
 def vertex_albedo(mesh: trimesh.Trimesh) -> np.ndarray | None:
-    """Linear RGB albedo in [0, 1] per vertex from the mesh's vertex colours or its texture (sampled
-    at the vertices' UVs: detail finer than the vertex spacing is lost), or None if it has neither."""
+    """Linear RGB albedo in [0, 1] per vertex from the mesh's vertex colours or its texture image
+    (sampled at the vertices' UVs: detail finer than the vertex spacing is lost), or None if it has
+    neither (texture coordinates without an image leave the material's albedo)."""
     kind = getattr(mesh.visual, "kind", None)
     if kind not in ("vertex", "texture"):
+        return None
+    if kind == "texture" and _texture_image(mesh.visual) is None:
         return None
     try:
         visual = mesh.visual.to_color() if kind == "texture" else mesh.visual

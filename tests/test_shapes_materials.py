@@ -128,3 +128,24 @@ def test_mesh_vertex_colours_become_the_albedo(tmp_path, variant):
         meta = json.loads((out / "MuS-Polar3D_Mat" / "TwoTone_front_0.json").read_text())
         assert meta["mesh"]["albedo"] == ("material" if albedo == "material" else "mesh colours (luminance of linear sRGB)")
     assert ratios["mesh"] > 2.0 and ratios["material"] == pytest.approx(1.0, abs=0.15)
+
+
+def test_texture_coordinates_without_an_image_keep_the_material_albedo(tmp_path):
+    """An OBJ with `vt` lines and no material: trimesh fills in a grey stand-in image (100/255),
+    which must not become the object's albedo; a real texture image must."""
+    import numpy as np
+    import trimesh
+    from PIL import Image
+    from simscatter.shapes import load_mesh, vertex_albedo
+    body = ("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 0 1\nvt 1 1\n"
+            "f 1/1 2/2 3/3\nf 1/1 2/2 4/4\nf 1/1 3/3 4/4\nf 2/2 3/3 4/4\n")
+    (tmp_path / "bare.obj").write_text(body)
+    bare = load_mesh(tmp_path / "bare.obj")
+    assert bare.visual.kind == "texture"          # trimesh sees a textured mesh ...
+    assert vertex_albedo(bare) is None            # ... but there is no texture: the material's albedo
+    Image.fromarray(np.full((4, 4, 3), 230, np.uint8)).save(tmp_path / "white.png")
+    (tmp_path / "tex.mtl").write_text("newmtl m\nKd 1 1 1\nmap_Kd white.png\n")
+    (tmp_path / "tex.obj").write_text("mtllib tex.mtl\nusemtl m\n" + body)
+    lin = vertex_albedo(load_mesh(tmp_path / "tex.obj"))
+    assert lin is not None and np.allclose(lin, ((230 / 255 + 0.055) / 1.055) ** 2.4, atol=1e-3)
+    assert vertex_albedo(trimesh.creation.icosphere(1)) is None
