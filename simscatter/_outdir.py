@@ -90,6 +90,29 @@ def remove_leftovers(out: Path) -> list[Path]:
     return gone
 
 
+def refuse_other_kind(out: Path, kind: str) -> None:
+    """One folder, one kind of output: a sweep (or pretraining set) owns its folder with its manifest
+    (``.simscatter/plan.json``); ``render`` writes loose samples. ``kind``: the writer, "render" or
+    "sweep"; the other kind's folder is refused (call it holding the lock)."""
+    out = Path(out)
+    if kind == "render":
+        if (out / STATE_DIR / "plan.json").is_file():
+            raise SpecError(f"--out {out} holds a sweep (its manifest.csv lists the samples); render into "
+                            "another folder, or rerun the sweep's command to finish it")
+        return
+    if (out / STATE_DIR / "plan.json").is_file():
+        return
+    import json
+    for mat in sorted((out / "MuS-Polar3D_Mat").glob("*.mat")):
+        try:
+            side = json.loads(mat.with_suffix(".json").read_text())
+        except (OSError, ValueError):
+            side = None
+        if not (isinstance(side, dict) and "sweep" in side):
+            raise SpecError(f"--out {out} holds samples a sweep did not make ({mat.stem}, ...); sweep into a "
+                            "new folder (one folder, one manifest)")
+
+
 def _only_state(out: Path) -> bool:
     """Nothing in ``out`` but the state folder holding its lock (a command that wrote nothing)."""
     names = {p.name for p in out.iterdir()}

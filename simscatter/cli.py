@@ -114,7 +114,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     """Render one sample (and its clean-water reference) in the MuS-Polar3D layout."""
     import time
 
-    from ._outdir import writing
+    from ._outdir import refuse_other_kind, writing
     from .capture import capture, dose_index
     from .config import load_scene
     from .materials import load_material
@@ -147,6 +147,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
         click.echo(f"simscatter: {line}", err=True)
     t0 = time.perf_counter()
     with writing(out):  # the folder's lock (a sweep writing there refuses this); bad input leaves no folder
+        refuse_other_kind(out, "render")
         prog = Progress("render")
         sample, clean = capture(spec, mat, view, dose_ml, k=kk, seed=spec.render.seed, label=label, progress=prog)
         if separate:

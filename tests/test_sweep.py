@@ -423,3 +423,83 @@ def test_atomic_writes_leave_no_temporary_and_keep_the_usual_mode(tmp_path):
             Path(tmp).write_bytes(b"half")
             raise RuntimeError("killed mid-write")
     assert p.read_bytes() == b"x\n" and sorted(q.name for q in tmp_path.iterdir()) == ["a.csv"]
+
+
+# ---- one folder, one kind; changes the project made; inputs of unfinished samples (issue 28) ----
+
+SMALL = ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front", "--doses", "0,30",
+         "--seed", "5"] + TINY
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory, variant):
+    out = tmp_path_factory.mktemp("small") / "s"
+    r = CliRunner().invoke(main, SMALL + ["--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_render_and_sweep_refuse_each_others_folders(small, tmp_path):
+    import shutil
+    out = tmp_path / "s"
+    shutil.copytree(small, out)
+    before = tree(out)
+    r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "0", "--width", "16",
+                                  "--height", "14", "--spp", "1", "--out", str(out)])
+    assert r.exit_code == 2 and "holds a sweep" in r.output, r.output
+    assert tree(out) == before
+    loose = tmp_path / "loose"
+    r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "0", "--width", "16",
+                                  "--height", "14", "--spp", "1", "--out", str(loose)])
+    assert r.exit_code == 0, r.output
+    before = tree(loose)
+    r = CliRunner().invoke(main, SMALL + ["--out", str(loose)])
+    assert r.exit_code == 2 and "holds samples a sweep did not make" in r.output, r.output
+    assert tree(loose) == before
+
+
+def test_enhance_is_no_damage_to_a_rerun(small, tmp_path):
+    import shutil
+    out = tmp_path / "s"
+    shutil.copytree(small, out)
+    r = CliRunner().invoke(main, ["evaluate", "--dataset", str(out), "--method", "dcp", "--normals", "none",
+                                  "--enhance", "dcp", "--heatmaps", "0", "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    mat = out / "MuS-Polar3D_Mat" / "Sphere_front_1.mat"
+    enhanced = scipy.io.loadmat(mat)["enhanced_images"]
+    assert not np.array_equal(enhanced, scipy.io.loadmat(mat)["images"])
+    man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
+    assert man["Sphere_front_1"][9] == hashlib.sha256(mat.read_bytes()).hexdigest()
+    r = CliRunner().invoke(main, SMALL + ["--out", str(out)])
+    assert r.exit_code == 0 and "2 already done, 0 rendered" in r.output, r.output
+    assert np.array_equal(scipy.io.loadmat(mat)["enhanced_images"], enhanced)
+    # an edit simscatter did not make is damage: rendered again, and the rerun says it replaces it
+    arrays = {k: v for k, v in scipy.io.loadmat(mat).items() if not k.startswith("__")}
+    arrays["images"] = arrays["images"] * 0.5
+    scipy.io.savemat(mat, arrays)
+    r = CliRunner().invoke(main, SMALL + ["--out", str(out)])
+    assert r.exit_code == 0 and "1 rendered by this run" in r.output, r.output
+    assert "changed since this sweep wrote them (Sphere_front_1): rendering them again replaces" in r.output
+
+
+def test_fixing_a_failed_mesh_and_rerunning_finishes_the_sweep(tmp_path, variant):
+    import trimesh
+    objs = tmp_path / "objs"
+    objs.mkdir()
+    trimesh.creation.icosphere(subdivisions=2).export(objs / "ball.ply")
+    (objs / "junk.stl").write_bytes(b"solid x\n garbage garbage\n")
+    (objs / "objects.csv").write_text("file,material\nball.ply,resin\njunk.stl,glazed_ceramic\n")
+    out = tmp_path / "out"
+    cmd = ["sweep", "--scene", str(QUICK), "--objects", str(objs), "--views", "front", "--doses", "0,30",
+           "--out", str(out)] + TINY
+    assert CliRunner().invoke(main, cmd).exit_code == 1
+    ball = (out / "MuS-Polar3D_Mat" / "Ball_front_1.mat").read_bytes()
+    trimesh.creation.box().export(objs / "junk.stl")
+    r = CliRunner().invoke(main, cmd)
+    assert r.exit_code == 0 and "4/4 samples" in r.output and "2 already done, 2 rendered" in r.output, r.output
+    assert (out / "MuS-Polar3D_Mat" / "Ball_front_1.mat").read_bytes() == ball
+    # a finished sample's input may not change
+    (objs / "ball.ply").write_bytes(b"")
+    trimesh.creation.icosphere(subdivisions=3).export(objs / "ball.ply")
+    r = CliRunner().invoke(main, cmd)
+    assert r.exit_code == 2 and "holds a sweep with other inputs" in r.output and "ball.ply" in r.output, r.output

@@ -219,6 +219,8 @@ def evaluate(dataset_dir, methods: list[Method], predictors: list[Method], out_d
                 res.normal_rows.append(row)
         if enhance and enhance in outputs:
             write_enhanced(s.mat_path, outputs[enhance])
+            from ..sweep.state import record_edit  # a sweep's journal and manifest follow the change
+            record_edit(Path(dataset_dir), s.name, [s.mat_path], f"evaluate --enhance {enhance}")
         if s.name in heat:
             heat_data[s.name] = (s, outputs, normals, gt_n)
     res.doses = sorted(doses)

@@ -98,6 +98,23 @@ def write_manifest(out: Path, plan: Plan, records: dict[str, dict]) -> None:
     atomic_write(out / "timings.csv", _csv(times, ["name", "status", "seconds", "host"]))
 
 
+def update_manifest_row(out: Path, name: str, files: dict) -> None:
+    """Set one sample's digests in ``manifest.csv`` (after :func:`.state.record_edit`)."""
+    path = out / "manifest.csv"
+    if not path.is_file():
+        return
+    rows = list(csv.reader(io.StringIO(path.read_text())))
+    if not rows:
+        return
+    head = rows[0]
+    i_mat, i_all = head.index("mat_sha256"), head.index("files_sha256")
+    for row in rows[1:]:
+        if row and row[0] == name:
+            row[i_mat] = next((d for p, d in files.items() if p.endswith(".mat")), "")
+            row[i_all] = sample_digest(files)
+    atomic_write(path, _csv(rows[1:], head))
+
+
 def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[str, int], command: str) -> None:
     d = plan.description
     n = len(plan.samples())

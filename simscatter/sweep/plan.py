@@ -174,6 +174,14 @@ def _mesh_files(p: Path) -> list[Path]:
     return files
 
 
+def _object_files(o: "ObjectEntry") -> list[Path]:
+    """The input files of one object: its mesh (OBJ: with its .mtl and maps) and its material file."""
+    files = _mesh_files(Path(o.shape)) if o.shape not in BUILTIN_SHAPES else []
+    m = Path(o.material)
+    files.append(m if m.suffix == ".toml" else materials_dir() / f"{o.material}.toml")
+    return files
+
+
 def plan_inputs(scene_path: str, spec: SceneSpec, objects: list["ObjectEntry"]) -> dict[str, str]:
     """{file: sha256 of its contents} of every input file that shapes a sample: the scene and its
     ``base`` chain, the meshes (OBJ: with their .mtl and maps), the material files, the stock and
@@ -185,10 +193,7 @@ def plan_inputs(scene_path: str, spec: SceneSpec, objects: list["ObjectEntry"]) 
     files = []
     read_scene_dict(scene_path, files=files)
     for o in objects:
-        if o.shape not in BUILTIN_SHAPES:
-            files += _mesh_files(Path(o.shape))
-        m = Path(o.material)
-        files.append(m if m.suffix == ".toml" else materials_dir() / f"{o.material}.toml")
+        files += _object_files(o)
     base = Path(spec.source).parent if spec.source else Path.cwd()
     if spec.medium.stock.endswith(".toml"):
         files.append(base / spec.medium.stock)
@@ -262,6 +267,25 @@ class Plan:
         blob = json.dumps({"mode": self.mode, "jobs": [j.to_dict() for j in self.jobs], "splits": self.splits,
                            "seed": self.global_seed, "inputs": self.inputs}, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()
+
+    def job_fingerprints(self) -> dict[str, str]:
+        """{job key: sha256 of the job and of the input files it reads} (the scene chain, stock, curve
+        and response files, and its own object's mesh and material, not the other objects'): a
+        finished sample may be kept by a rerun whose plan differs only in other jobs."""
+        own = {o.name: {str(Path(f).resolve()) for f in _object_files(o)} for o in self.objects}
+        others = set().union(*own.values()) if own else set()
+        out = {}
+        for j in self.jobs:
+            base = json.loads(j.extra).get("base_object", j.object)
+            files = {f: d for f, d in self.inputs.items() if f not in others or f in own.get(base, ())}
+            blob = json.dumps({"mode": self.mode, "job": j.to_dict(), "seed": self.global_seed, "inputs": files},
+                              sort_keys=True, default=str)
+            out[j.key] = hashlib.sha256(blob.encode()).hexdigest()
+        return out
+
+    def job_of(self) -> dict[str, str]:
+        """{sample name: its job's key}."""
+        return {s.name: j.key for j in self.jobs for s in j.samples}
 
 
 def _doses_ok(doses: list[float], spec: SceneSpec, what: str = "doses") -> None:

@@ -12,10 +12,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .._outdir import remove_leftovers, writing
+from .._outdir import refuse_other_kind, remove_leftovers, writing
 from . import layout
 from .plan import Plan
-from .state import Journal, check_plan, verified, write_plan
+from .state import Journal, check_plan, touched, verified, write_plan
 
 
 class Progress:
@@ -75,13 +75,21 @@ def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progr
              stream=None) -> Summary:
     t0 = time.perf_counter()
     out = Path(out_dir)
-    fingerprint = plan.fingerprint()
     with writing(out):
-        check_plan(out, fingerprint, plan.inputs)
+        refuse_other_kind(out, "sweep")
         journal = Journal(out)
         previous = journal.read()
-        records = {s.name: previous[s.name] for s in plan.samples() if verified(out, previous.get(s.name))}
+        finished = {n for n, r in previous.items() if verified(out, r)}
+        job_names = [s.name for s in plan.samples()]
+        replan = check_plan(out, plan, finished)
+        records = {s.name: previous[s.name] for s in plan.samples() if s.name in finished}
         resumed = len(records)
+        changed = sorted(n for n in job_names if n not in finished and touched(out, previous.get(n)))
+        if changed and progress:
+            (stream or sys.stderr).write(
+                f"simscatter: {len(changed)} finished samples' files changed since this sweep wrote them "
+                f"({', '.join(changed[:3])}{', ...' if len(changed) > 3 else ''}): rendering them again "
+                "replaces those files\n")
         tasks = []
         for job in sorted(plan.jobs, key=lambda j: j.key):
             skip = frozenset(s.name for s in job.samples if s.name in records)
@@ -97,8 +105,10 @@ def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progr
             bar.stream.flush()
 
         def record_plan():
-            write_plan(out, fingerprint, plan.inputs, {"mode": plan.mode, "seed": plan.global_seed,
-                                                       "samples": len(plan.samples())})
+            write_plan(out, plan, {"mode": plan.mode, "seed": plan.global_seed, "samples": len(plan.samples())})
+
+        if replan:  # the finished samples match this plan: it replaces the recorded one
+            record_plan()
 
         def on_records(recs):
             if not journal.path.exists():

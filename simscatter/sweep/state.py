@@ -3,7 +3,8 @@ the journal.
 
 - ``plan.json``: the plan's fingerprint (options, jobs, seeds, and the sha256 of every input file's
   contents: :meth:`.plan.Plan.inputs`); a rerun with other options or edited inputs into the same
-  folder is refused, naming the changed files, instead of mixing two datasets. Written just before
+  folder is refused, naming the changed files, instead of mixing two datasets; only the finished
+  samples' jobs must match (the inputs of samples that never finished may change). Written just before
   the first sample lands, so a run that fails to start leaves the folder open to other inputs.
 - ``journal.jsonl``: one JSON line per finished sample (name, status, sha256 of each file, seconds,
   error), appended and fsynced only after the sample's files are in place. A line cut short by a
@@ -30,28 +31,48 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def check_plan(out: Path, fingerprint: str, inputs: dict) -> None:
-    """Refuse a folder that holds another plan's samples; name the input files that changed."""
+def check_plan(out: Path, plan, finished: set[str]) -> bool:
+    """Refuse a folder whose finished samples another plan made; name the input files that changed.
+
+    Only finished samples (``finished``: names whose files verify against the journal) must match:
+    each must be in ``plan`` with its job's fingerprint (:meth:`.plan.Plan.job_fingerprints`)
+    unchanged, so a rerun may change the inputs of samples that never finished (a mesh fixed after
+    its samples failed). Returns True when ``plan.json`` is another plan's and must be rewritten."""
     p = out / STATE_DIR / "plan.json"
     if not p.exists():
-        return
+        return False
     try:
         old = json.loads(p.read_text())
     except (ValueError, OSError):
         old = {}
-    if not isinstance(old, dict) or old.get("fingerprint") != fingerprint:
-        old_inputs = old.get("inputs", {}) if isinstance(old, dict) and isinstance(old.get("inputs"), dict) else {}
-        changed = sorted(k for k in set(old_inputs) | set(inputs) if old_inputs.get(k) != inputs.get(k))
-        raise SpecError(f"{out} holds a sweep with other inputs ("
-                        + (f"changed: {', '.join(changed)}" if changed and old_inputs else
-                           "scene, objects, doses, size, spp or seed differ")
-                        + "); use a new --out, or remove the folder to start over")
+    if isinstance(old, dict) and old.get("fingerprint") == plan.fingerprint():
+        return False
+    old_jobs = old.get("jobs") if isinstance(old, dict) and isinstance(old.get("jobs"), dict) else None
+    if not finished:
+        return True
+    if old_jobs is not None:
+        new_jobs, job_of = plan.job_fingerprints(), plan.job_of()
+        stray = sorted(n for n in finished if n not in job_of)
+        if stray:
+            raise SpecError(f"{out} holds finished samples this command would not make ({', '.join(stray[:3])}"
+                            + (", ..." if len(stray) > 3 else "") + "); use a new --out, or remove the folder "
+                            "to start over")
+        if all(old_jobs.get(job_of[n]) == new_jobs[job_of[n]] for n in finished):
+            return True
+    old_inputs = old.get("inputs", {}) if isinstance(old, dict) and isinstance(old.get("inputs"), dict) else {}
+    inputs = plan.inputs
+    changed = sorted(k for k in set(old_inputs) | set(inputs) if old_inputs.get(k) != inputs.get(k))
+    raise SpecError(f"{out} holds a sweep with other inputs ("
+                    + (f"changed: {', '.join(changed)}" if changed and old_inputs else
+                       "scene, objects, doses, size, spp or seed differ")
+                    + "); use a new --out, or remove the folder to start over")
 
 
-def write_plan(out: Path, fingerprint: str, inputs: dict, summary: dict) -> None:
+def write_plan(out: Path, plan, summary: dict) -> None:
     """Record the plan (just before the first sample's record: a run that fails to start leaves none)."""
     atomic_write(out / STATE_DIR / "plan.json",
-                 (json.dumps({"fingerprint": fingerprint, "inputs": inputs, **summary}, indent=2, sort_keys=True,
+                 (json.dumps({"fingerprint": plan.fingerprint(), "inputs": plan.inputs,
+                              "jobs": plan.job_fingerprints(), **summary}, indent=2, sort_keys=True,
                              default=str) + "\n").encode())
 
 
@@ -96,4 +117,31 @@ def verified(out: Path, rec: dict | None) -> bool:
         p = out / rel
         if not p.is_file() or file_sha256(p) != digest:
             return False
+    return True
+
+
+def touched(out: Path, rec: dict | None) -> bool:
+    """A finished sample's record whose files are (some of them) still there but no longer verify:
+    edited after the sweep wrote them (call it for records that :func:`verified` refused)."""
+    return bool(rec and rec.get("status") == "ok" and rec.get("files")
+                and any((out / rel).is_file() for rel in rec["files"]))
+
+
+def record_edit(out: Path, name: str, paths, why: str) -> bool:
+    """After simscatter itself rewrote some of a finished sample's files (``evaluate --enhance``):
+    a new journal record with their digests, and the manifest's row to match, so a rerun of the
+    sweep keeps the sample instead of taking the change for damage. Returns False where ``out`` is
+    no sweep or holds no finished record of ``name`` (nothing to update)."""
+    journal = Journal(out)
+    rec = journal.read().get(name) if journal.path.exists() else None
+    if not rec or rec.get("status") != "ok" or not rec.get("files"):
+        return False
+    files = dict(rec["files"])
+    for p in paths:
+        rel = Path(p).resolve().relative_to(Path(out).resolve()).as_posix()
+        if rel in files:
+            files[rel] = file_sha256(Path(p))
+    journal.append(dict(rec, files=files, edited=why))
+    from .layout import update_manifest_row
+    update_manifest_row(out, name, files)
     return True
