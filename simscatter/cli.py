@@ -16,6 +16,7 @@ import click
 from .config import SpecError
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
 #: measured in BENCHMARKS.md (scalar variant, turbid tank render, Mie plugin vs built-in hg)
 SCALAR_MIE_SLOWDOWN = 80
 
@@ -52,9 +53,12 @@ class _Main(click.Group):
         except click.ClickException as exc:
             cmd = exc.ctx.command_path if getattr(exc, "ctx", None) is not None else "simscatter"
             _fail(f"{exc.format_message()} (see '{cmd} --help')")
-        except click.Abort:
-            click.echo("Aborted!", err=True)
-            sys.exit(1)
+        except click.Abort:  # Ctrl-C (exit 1 is "finished, some samples failed")
+            words = list(sys.argv[1:] if args is None else args)
+            resumable = bool(words) and words[0] in ("sweep", "pretrain")
+            click.echo("simscatter: interrupted" + ("; finished samples are kept: rerun the same command to "
+                                                    "resume" if resumable else ""), err=True)
+            sys.exit(EXIT_INTERRUPTED)
         sys.exit(rv if isinstance(rv, int) else 0)
 
 

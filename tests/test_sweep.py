@@ -503,3 +503,15 @@ def test_fixing_a_failed_mesh_and_rerunning_finishes_the_sweep(tmp_path, variant
     trimesh.creation.icosphere(subdivisions=3).export(objs / "ball.ply")
     r = CliRunner().invoke(main, cmd)
     assert r.exit_code == 2 and "holds a sweep with other inputs" in r.output and "ball.ply" in r.output, r.output
+
+
+def test_ctrl_c_is_exit_130_and_says_how_to_resume(tmp_path, monkeypatch):
+    import simscatter.sweep.run as run_mod
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(run_mod, "run_plan", interrupted)
+    r = CliRunner().invoke(main, SMALL + ["--out", str(tmp_path / "o")])
+    assert r.exit_code == 130, r.output
+    assert "interrupted" in r.output and "rerun the same command to resume" in r.output
+    assert "Aborted!" not in r.output
