@@ -124,7 +124,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     from .materials import load_material
     from .medium import check_dose
     from .shapes import VIEWS
-    from .writers.mus_polar3d import write_sample
+    from .writers.mus_polar3d import write_samples
 
     spec = load_scene(scene_path)
     overrides = _base_overrides(spp, width, height, seed)
@@ -161,11 +161,9 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
                     prog.note(f"rendering the diffuse/specular split of {cap.name}")
                     add_separation(cap, spec, mat, view)
         prog.note("writing")
-        written = []
         t1 = time.perf_counter()
-        for cap in (clean, sample):  # the clean reference first: a turbid sample never lands without it
-            if cap is not None:
-                written += write_sample(out, cap, exr=exr)
+        # both or neither: a turbid sample never lands without its clean reference
+        written = write_samples(out, [c for c in (clean, sample) if c is not None], exr=exr)
         t_write = time.perf_counter() - t1
     for p in written:
         click.echo(str(p))

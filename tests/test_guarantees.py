@@ -312,7 +312,7 @@ def test_failed_start_leaves_nothing_and_the_folder_open(tmp_path, variant):
 
 # ---- 9: a full disk during render ----------------------------------------------------------------
 
-def test_full_disk_during_render_never_leaves_a_turbid_sample_without_its_clean(tmp_path, monkeypatch, variant):
+def test_full_disk_during_render_writes_both_samples_or_neither(tmp_path, monkeypatch, variant):
     real = Path.write_bytes
     mats = []
 
@@ -326,10 +326,15 @@ def test_full_disk_during_render_never_leaves_a_turbid_sample_without_its_clean(
     out = tmp_path / "out"
     r = CliRunner().invoke(main, ["render", "--scene", str(QUICK), "--dose-ml", "30", "--index", "1",
                                   "--out", str(out)] + TINY)
-    _one_line_error(r, "No space left on device")
+    # the render's progress notes (after 3 s, on a loaded machine) come before the one error line
+    lines = [ln for ln in r.output.splitlines() if ln.strip() and not ln.startswith("simscatter: render:")]
+    assert r.exit_code == 2 and len(lines) == 1, r.output
+    assert lines[0].startswith("simscatter: error:") and "No space left on device" in lines[0]
     assert str(out) in r.output and "Sphere_front_" in r.output
     m = out / "MuS-Polar3D_Mat"
-    assert (m / "Sphere_front_0.mat").exists() and not (m / "Sphere_front_1.mat").exists()
+    # both or neither (the disk filled while staging the second sample: the first never lands either)
+    assert not (m / "Sphere_front_0.mat").exists() and not (m / "Sphere_front_1.mat").exists()
+    assert not list((out / "MuS-Polar3D_Pol").iterdir())
     assert _leftovers(out) == []
 
 

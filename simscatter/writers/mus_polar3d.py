@@ -18,6 +18,7 @@ Output is byte-identical for identical inputs: no timestamps anywhere (the .mat 
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -126,56 +127,64 @@ def _replace_dir(src: Path, dst: Path) -> None:
         os.replace(src, dst)
 
 
-def write_sample(out_dir: str | Path, cap: Capture, exr: bool = False) -> list[Path]:
-    """Write one sample in the dataset layout (with ``exr``, also its Stokes EXR); returns the final paths."""
-    out = Path(out_dir)
+def _stage(out: Path, cap: Capture, exr: bool, stage: Path) -> list[tuple[Path, Path]]:
+    """Write every file of one sample into ``stage``; returns the (staged, final) moves, the .mat last."""
     if exr and cap.stokes is None:
         raise ValueError(f"{cap.name}: no Stokes render kept with this capture; cannot write its EXR")
+    gt = cap.ground_truth
+    pol = stage / cap.name
+    pol.mkdir()
+    for k, angle in enumerate(polar.ANGLES_DEG):
+        _png(pol / f"{angle}.png", to_u8(cap.images[..., k]))
+    _png(pol / "mask.png", gt.mask.astype(np.uint8) * 255)
+    _png(pol / "Normal_gt.png", normal_to_u8(gt.normal_cam, gt.mask))
+    (stage / f"{cap.name}.json").write_bytes(sidecar_bytes(cap))
+    (stage / f"{cap.name}.mat").write_bytes(mat_bytes(cap))
+    raw_stage = stage / "raw"  # MuS-Polar3D_Raw/<Object>_<view>/
+    raw_stage.mkdir()
+    shutil.copyfile(pol / "mask.png", raw_stage / "mask.png")
+    shutil.copyfile(pol / "Normal_gt.png", raw_stage / "Normal_gt.png")
+    _exr.write_exr(raw_stage / "normal.exr", _exr.normal_channels(gt.normal_cam, gt.mask),
+                   "normals, camera frame (x right, y up, z towards the camera): R, G, B = x, y, z; 0 off the mask")
+    if cap.raw is not None:
+        ext, img = raw_image(cap)
+        img.save(raw_stage / f"{cap.name}{ext}", format="PNG" if ext == ".png" else "BMP")
+    folder = out / RAW_DIR / cap.name.rsplit("_", 1)[0]
+    moves = [(f, folder / f.name) for f in sorted(raw_stage.iterdir())]
+    if exr:
+        _exr.write_exr(stage / f"{cap.name}.exr",
+                       _exr.stokes_channels(cap.stokes, gt.depth_m, gt.normal_cam, gt.mask),
+                       "S0-S3: Stokes radiance before the sensor model (x = image right, y = image up); "
+                       "Z: camera-frame depth [m]; N.X/N.Y/N.Z: camera-frame normals; mask: 1 on the object")
+        moves.append((stage / f"{cap.name}.exr", out / EXR_DIR / f"{cap.name}.exr"))
+    return moves + [(pol, out / POL_DIR / cap.name), (stage / f"{cap.name}.json", out / MAT_DIR / f"{cap.name}.json"),
+                    (stage / f"{cap.name}.mat", out / MAT_DIR / f"{cap.name}.mat")]
+
+
+def write_sample(out_dir: str | Path, cap: Capture, exr: bool = False) -> list[Path]:
+    """Write one sample in the dataset layout (with ``exr``, also its Stokes EXR); returns the final paths."""
+    return write_samples(out_dir, [cap], exr)
+
+
+def write_samples(out_dir: str | Path, caps, exr: bool = False) -> list[Path]:
+    """Write samples all or none (``render``: the clean reference and its turbid sample): every file
+    of every sample is staged first, then each sample is moved into place, its .mat last. A failure
+    while staging (a full disk) leaves none of them. Returns the final paths."""
+    out = Path(out_dir)
     (out / POL_DIR).mkdir(parents=True, exist_ok=True)
     (out / MAT_DIR).mkdir(parents=True, exist_ok=True)
-    gt = cap.ground_truth
     try:
-        with staging_dir(out, cap.name) as stage:
-            pol = stage / cap.name
-            pol.mkdir()
-            for k, angle in enumerate(polar.ANGLES_DEG):
-                _png(pol / f"{angle}.png", to_u8(cap.images[..., k]))
-            _png(pol / "mask.png", gt.mask.astype(np.uint8) * 255)
-            _png(pol / "Normal_gt.png", normal_to_u8(gt.normal_cam, gt.mask))
-            (stage / f"{cap.name}.json").write_bytes(sidecar_bytes(cap))
-            (stage / f"{cap.name}.mat").write_bytes(mat_bytes(cap))
-            raw_stage = stage / "raw"  # MuS-Polar3D_Raw/<Object>_<view>/
-            raw_stage.mkdir()
-            shutil.copyfile(pol / "mask.png", raw_stage / "mask.png")
-            shutil.copyfile(pol / "Normal_gt.png", raw_stage / "Normal_gt.png")
-            _exr.write_exr(raw_stage / "normal.exr", _exr.normal_channels(gt.normal_cam, gt.mask),
-                           "normals, camera frame (x right, y up, z towards the camera): R, G, B = x, y, z; 0 off the mask")
-            if cap.raw is not None:
-                ext, img = raw_image(cap)
-                img.save(raw_stage / f"{cap.name}{ext}", format="PNG" if ext == ".png" else "BMP")
-            if exr:
-                _exr.write_exr(stage / f"{cap.name}.exr",
-                               _exr.stokes_channels(cap.stokes, gt.depth_m, gt.normal_cam, gt.mask),
-                               "S0-S3: Stokes radiance before the sensor model (x = image right, y = image up); "
-                               "Z: camera-frame depth [m]; N.X/N.Y/N.Z: camera-frame normals; mask: 1 on the object")
-            folder = out / RAW_DIR / cap.name.rsplit("_", 1)[0]
-            folder.mkdir(parents=True, exist_ok=True)
+        with contextlib.ExitStack() as stages:
+            plans = [_stage(out, cap, exr, stages.enter_context(staging_dir(out, cap.name))) for cap in caps]
             written = []
-            for f in sorted(raw_stage.iterdir()):
-                os.replace(f, folder / f.name)
-                written.append(folder / f.name)
-            if exr:
-                (out / EXR_DIR).mkdir(exist_ok=True)
-                os.replace(stage / f"{cap.name}.exr", out / EXR_DIR / f"{cap.name}.exr")
-                written.append(out / EXR_DIR / f"{cap.name}.exr")
-            final_pol = out / POL_DIR / cap.name
-            final_json = out / MAT_DIR / f"{cap.name}.json"
-            final_mat = out / MAT_DIR / f"{cap.name}.mat"
-            _replace_dir(pol, final_pol)
-            os.replace(stage / f"{cap.name}.json", final_json)
-            os.replace(stage / f"{cap.name}.mat", final_mat)  # last: its presence marks a finished sample
-            return written + [final_pol, final_json, final_mat]
-    except OSError as exc:  # a full disk's write() error names no file: name the sample and the folder
+            for moves in plans:  # renames only from here: no space needed
+                for src, dst in moves:
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    _replace_dir(src, dst) if src.is_dir() else os.replace(src, dst)
+                    written.append(dst)
+            return written
+    except OSError as exc:  # a full disk's write() error names no file: name the samples and the folder
         if exc.filename:
             raise
-        raise OSError(exc.errno, f"{exc.strerror or exc} (writing sample {cap.name})", str(out)) from exc
+        names = ", ".join(c.name for c in caps)
+        raise OSError(exc.errno, f"{exc.strerror or exc} (writing sample {names})", str(out)) from exc
