@@ -320,6 +320,10 @@ def evaluate(dataset_dir, method_names, predictor_names, out_dir, make_truth, en
     n_fail = sum(r["status"] == "failed" for r in res.image_rows + res.normal_rows)
     click.echo(f"evaluated {len({r['name'] for r in res.image_rows})} samples x {len(methods)} methods"
                f"{f', {n_fail} failures (see report.md)' if n_fail else ''}; wrote {Path(out_dir) / 'report.md'}")
+    for name, why in res.bad_samples:
+        click.echo(f"simscatter: {name} could not be evaluated: {why}", err=True)
+    if res.bad_samples:  # finished, some samples failed (their files): exit 1, as a sweep's
+        sys.exit(1)
 
 
 # --- sweeps and pretraining sets (simscatter.sweep) ---------------------------------------------

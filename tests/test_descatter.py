@@ -1,6 +1,8 @@
 """Descattering evaluation: metrics against closed forms, methods on images synthesized from their
 own models, shape from polarization, and the evaluate command (failures, reproducibility, bad input)."""
 import json
+import os
+import re
 import sys
 
 import numpy as np
@@ -349,3 +351,32 @@ def test_oracle_inverts_the_image_model_with_the_object_transmission():
     np.testing.assert_allclose(oracle_restore(I, maps, mask), J, atol=1e-6)
     direct = TruthMaps(maps.t, maps.t_clean, maps.B, mask)  # dividing by the direct t over-brightens
     assert np.all(oracle_restore(I, direct, mask) > J)
+
+
+def test_evaluate_names_corrupt_samples_exits_1_without_library_warnings(tmp_path):
+    """Corrupt samples (sidecar not JSON, sidecar not an object, mask of another shape, NaN in
+    CleanWater): exit 1, each named with its reason on stderr, no matplotlib warning, no NaN."""
+    import subprocess
+    ds = _write_dataset(tmp_path / "ds", with_truth=False)
+    mat = ds / "MuS-Polar3D_Mat"
+    good = scipy.io.loadmat(mat / "Hemi_front_1.mat")
+    arrays = {k: v for k, v in good.items() if not k.startswith("__")}
+    nan_clean = arrays["CleanWater"].copy()
+    nan_clean[2, 3, 0] = np.nan
+    for k, change in ((1, {}), (2, {}), (3, {"mask": arrays["mask"][:-2]}), (4, {"CleanWater": nan_clean})):
+        scipy.io.savemat(mat / f"Hemi_front_{k}.mat", dict(arrays, **change))
+    (mat / "Hemi_front_1.json").write_text("{not json")
+    (mat / "Hemi_front_2.json").write_text("[1, 2]")
+    for k in (3, 4):
+        (mat / f"Hemi_front_{k}.json").unlink(missing_ok=True)
+    out = tmp_path / "rep"
+    r = subprocess.run([sys.executable, "-m", "simscatter.cli", "evaluate", "--dataset", str(ds), "--out", str(out),
+                        "--method", "identity", "--normals", "sfp", "--heatmaps", "0"],
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONWARNINGS="default"))
+    assert r.returncode == 1, r.stderr
+    for k, why in ((1, "not readable JSON"), (2, "not a sample sidecar"), (3, "do not match"), (4, "non-finite")):
+        assert any(ln.startswith(f"simscatter: Hemi_front_{k} could not be evaluated") and why in ln
+                   for ln in r.stderr.splitlines()), r.stderr
+    assert "Warning" not in r.stderr, r.stderr
+    for f in ("image_metrics.csv", "image_per_dose.csv", "report.md"):
+        assert not re.search(r"\b(nan|inf)\b", (out / f).read_text()), f  # as Python prints them

@@ -211,7 +211,7 @@ def test_evaluate_reports_bad_samples_and_runaway_methods_and_goes_on(tmp_path, 
                                   "--method", "identity", "--method", "test_guarantees:_exits",
                                   "--method", "test_guarantees:_hang", "--method", shell_hang, "--timeout", "1.5"])
     seconds = time.monotonic() - t0
-    assert r.exit_code == 0, r.output
+    assert r.exit_code == 1, r.output  # finished, some samples failed
     rows = list(__import__("csv").DictReader(open(out / "image_metrics.csv")))
     by = {(x["name"], x["method"]): x for x in rows}
     reasons = {"NanClean": "non-finite values (NaN/Inf) in 'CleanWater'", "BadJson": "not readable JSON",

@@ -40,7 +40,8 @@ def metrics_vs_dose(path: Path, res, img_agg: list) -> None:
         ax.set_xlabel("emulsion dose [ml]")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
+    if axes[0, 0].get_legend_handles_labels()[0]:  # nothing plotted when every sample failed
+        axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
     _save(fig, path)
 
@@ -58,7 +59,8 @@ def normal_vs_dose(path: Path, res, nrm_agg: list) -> None:
     ax.set_xlabel("emulsion dose [ml]")
     ax.set_ylabel("mean angular error [deg]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     _save(fig, path)
 
