@@ -51,11 +51,10 @@ import numpy as np
 
 from . import camera, polar
 from .config import SceneSpec, SpecError
+from .writers.naming import DOSE_STEP_ML  # k x 10 ml: the real dataset's names (--doses real)
 
 MAT_DIR = "MuS-Polar3D_Mat"
 _NAME = re.compile(r"^(?P<object>[^_]+)_(?P<view>[^_]+)_(?P<k>\d+)$")
-#: k = i is i x 10 ml in the real dataset (as simscatter.descatter.evaluate reads it without a sidecar)
-DOSE_STEP_ML = 10.0
 #: object-free pixels: off the mask dilated by this fraction of the image width
 BACKGROUND_MARGIN = 0.05
 #: the parameters, in the order of every vector below (dotted scene keys)
@@ -147,20 +146,66 @@ def _read_mat(path: Path) -> dict:
     return {"images": images, "clean": clean, "mask": mask}
 
 
-def _dose_ml(path: Path, k: int) -> float:
-    """The sidecar's dose when there is one (a simscatter dataset), else k x 10 ml (the real one)."""
+def parse_doses(text: str | None) -> dict | str | None:
+    """``--doses``: ``real`` (k x 10 ml, the real dataset's names), ``K=ML`` pairs (``1=10,2=25``) or a
+    CSV file with columns ``k,dose_ml``; None when not given."""
+    import csv
+    if text is None:
+        return None
+    if text.strip() == "real":
+        return "real"
+    pairs = {}
+    p = Path(text)
+    if p.suffix.lower() == ".csv" or p.is_file():
+        try:
+            with open(p, newline="", encoding="utf-8") as fh:
+                rows = [(r.get("k"), r.get("dose_ml")) for r in csv.DictReader(fh)]
+        except OSError as exc:
+            raise SpecError(f"--doses {text}: {exc.strerror or exc}") from None
+    else:
+        rows = [item.partition("=")[::2] for item in text.split(",") if item.strip()]
+    for k, ml in rows:
+        try:
+            kk, d = int(str(k).strip()), float(str(ml).strip())
+        except ValueError:
+            raise SpecError(f"--doses {text!r}: give K=ML pairs (1=10,2=20), a CSV file with columns k,dose_ml, "
+                            "or 'real' (k x 10 ml)") from None
+        if kk < 0 or not math.isfinite(d) or d < 0 or (kk == 0) != (d == 0):
+            raise SpecError(f"--doses {text!r}: k = {kk}, {d:g} ml: k >= 0 and a dose >= 0 ml, 0 ml only for k = 0")
+        pairs[kk] = d
+    if not pairs:
+        raise SpecError(f"--doses {text!r}: no doses")
+    return pairs
+
+
+def _dose_ml(path: Path, k: int, given=None) -> float:
+    """The sample's dose: its sidecar's (a simscatter dataset), else the user's (``--doses``: 'real'
+    or {k: ml}); k = 0 is clean water. Raises SpecError where neither says (names alone are not read
+    by a rule: a twin's names need not follow the real dataset's k x 10 ml)."""
     side = path.with_suffix(".json")
+    d = None
     if side.is_file():
         try:
             d = json.loads(side.read_text()).get("dose_ml")
         except (ValueError, OSError, AttributeError):
             d = None
-        if isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d) and d >= 0:
-            return float(d)
-    return k * DOSE_STEP_ML
+        if not (isinstance(d, (int, float)) and not isinstance(d, bool) and math.isfinite(d) and d >= 0):
+            raise SpecError(f"{side}: not a sample sidecar (a JSON object with a numeric 'dose_ml' >= 0)")
+    user = None if given is None else k * DOSE_STEP_ML if given == "real" else given.get(k)
+    if d is not None:
+        if user is not None and abs(user - d) > 1e-9:
+            raise SpecError(f"{path.stem}: --doses says {user:g} ml, its sidecar {d:g} ml")
+        return float(d)
+    if k == 0:
+        return 0.0
+    if user is None:
+        raise SpecError(f"{path.stem}.mat has no sidecar saying its dose"
+                        + (f" and --doses gives none for k = {k}" if given is not None else "")
+                        + "; pass --doses real (k x 10 ml, as the real dataset), K=ML pairs or a CSV file k,dose_ml")
+    return float(user)
 
 
-def read_data(folder: str | Path) -> DataStats:
+def read_data(folder: str | Path, doses_given=None) -> DataStats:
     """The statistics of every capture in ``folder``/MuS-Polar3D_Mat (raises SpecError on bad input)."""
     root = Path(folder)
     if not root.is_dir():
@@ -180,7 +225,7 @@ def read_data(folder: str | Path) -> DataStats:
         a = _read_mat(p)
         key = (m["object"], m["view"])
         bg = background_mask(a["mask"])
-        dose = _dose_ml(p, k)
+        dose = _dose_ml(p, k, doses_given)
         if k in doses and abs(doses[k] - dose) > 1e-9:
             raise SpecError(f"{p}: dose index {k} is {dose:g} ml here but {doses[k]:g} ml in another capture")
         doses[k] = dose
@@ -486,12 +531,12 @@ def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) ->
 
 
 def calibrate(spec: SceneSpec, folder, *, scale_range: float = 3.0, n_nodes: int = 9, width_px: int = 64,
-              height_px: int = 54, spp: int = 16, seed: int = 0, log=print) -> Fit:
+              height_px: int = 54, spp: int = 16, seed: int = 0, doses=None, log=print) -> Fit:
     """Read the data, render the surrogate, fit. ``scale_range``: the concentration scale is searched
     in [scene / range, scene x range] (the surrogate's dilution nodes cover it)."""
     if not (math.isfinite(scale_range) and scale_range > 1.0):
         raise SpecError(f"--scale-range = {scale_range} must be a number > 1")
-    stats = read_data(folder)
+    stats = read_data(folder, doses)
     log(f"calibrate: {len(stats.files)} captures, {len(stats.views)} object-views, doses "
         f"{', '.join(f'{stats.doses_ml[k]:g}' for k in stats.ks)} ml")
     s0 = spec.medium.concentration_scale

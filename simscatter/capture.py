@@ -57,19 +57,6 @@ def object_name(label: str) -> str:
     return name
 
 
-def dose_index(spec: SceneSpec, dose_ml: float, index: int | None = None) -> int:
-    if index is not None:
-        if index < 0:
-            raise SpecError(f"--index = {index} must be >= 0")
-        return index
-    levels = spec.medium.dose_levels_ml
-    for k, v in enumerate(levels):
-        if abs(v - dose_ml) < 1e-9:
-            return k
-    raise SpecError(f"dose {dose_ml} ml is not one of the scene's dose levels {levels}; "
-                    "pass --index K to name the sample")
-
-
 #: seconds per pixel x spp of one sample on 2 cores: BENCHMARKS.md "Captures per hour" (sweep path,
 #: 128x107 px, 64 spp: 6.96-7.93 s per sample), the cost taken as linear in pixels x spp and cores
 SECONDS_PER_PX_SPP_2_CORES = 7.45 / (128 * 107 * 64)

@@ -101,7 +101,9 @@ def _positive_int(name: str, value: int | None) -> None:
 @click.option("--name", "label", help="object name in the sample name (default: from the mesh)")
 @click.option("--material", help="material preset name or TOML file; default: the scene's")
 @click.option("--dose-ml", type=float, default=None, help="emulsion dose [ml]; default: the scene's last level")
-@click.option("--index", "k", type=int, default=None, help="dose index k in the name (default: from the scene's levels)")
+@click.option("--index", "k", type=int, default=None,
+              help="dose index k in the name (default: dose / 10 ml, the real dataset's rule; other doses: "
+                   "their k among the scene's levels)")
 @click.option("--view", default="front", show_default=True, help="front, back, left, right or top")
 @click.option("--spp", type=int, help="samples per pixel")
 @click.option("--width", type=int, help="image width [px] (default: sensor width / 2)")
@@ -119,12 +121,13 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     import time
 
     from ._outdir import refuse_other_kind, writing
-    from .capture import capture, dose_index
+    from .capture import capture
     from .config import load_scene
     from .materials import load_material
     from .medium import check_dose
     from .shapes import VIEWS
     from .writers.mus_polar3d import write_samples
+    from .writers.naming import sample_index
 
     spec = load_scene(scene_path)
     overrides = _base_overrides(spp, width, height, seed)
@@ -140,7 +143,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     check_dose(spec, dose_ml)
     if view not in VIEWS:
         raise SpecError(f"--view = {view!r}; choose one of {', '.join(VIEWS)}")
-    kk = dose_index(spec, dose_ml, k)
+    kk = sample_index(dose_ml, spec.medium.dose_levels_ml, k)
     out = Path(out_dir)
 
     from .capture import estimate
@@ -563,8 +566,11 @@ def export(dataset_dir, target, out_dir) -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="surrogate render seed (in the output)")
 @click.option("--scale-range", type=float, default=3.0, show_default=True,
               help="search concentration_scale within [scene / r, scene x r]")
+@click.option("--doses", "doses_text",
+              help="the doses of captures without a sidecar: 'real' (k x 10 ml, the real dataset's names), "
+                   "K=ML pairs (1=10,2=20) or a CSV file with columns k,dose_ml; sidecars' doses win")
 @bad_input_is_exit_2
-def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed, scale_range) -> None:
+def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed, scale_range, doses_text) -> None:
     """Fit concentration_scale, the radiances and the exposure gain to captures; write a scene file."""
     from . import calibrate as cal
     from ._outdir import check_writable
@@ -578,12 +584,13 @@ def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed,
     out = Path(out_path)
     if out.is_dir():
         raise SpecError(f"--out {out_path} is a folder; name the scene file to write (e.g. fitted.toml)")
-    cal.read_data(real_dir)  # bad input fails here, before any rendering
+    doses = cal.parse_doses(doses_text)
+    cal.read_data(real_dir, doses)  # bad input fails here, before any rendering
     if not out.parent.exists():
         raise SpecError(f"--out {out_path}: folder {out.parent} does not exist")
     check_writable(out.parent)
     f = cal.calibrate(spec, real_dir, scale_range=scale_range, n_nodes=n_nodes, width_px=width, height_px=height,
-                      spp=spp, seed=seed, log=lambda m: click.echo(m, err=True))
+                      spp=spp, seed=seed, doses=doses, log=lambda m: click.echo(m, err=True))
     for line in cal.report_lines(f):
         click.echo(line)
     click.echo(f"surrogate rendered in {f.table.seconds:.0f} s")

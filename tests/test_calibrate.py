@@ -58,7 +58,8 @@ def real(tmp_path_factory):
 def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path):
     fitted = tmp_path / "fitted.toml"
     r = subprocess.run(EXE + ["--real", str(real), "--scene", str(SCENE), "--out", str(fitted), "--nodes", "6",
-                              "--width", str(W), "--height", str(H), "--spp", "64", "--scale-range", "2"],
+                              "--width", str(W), "--height", str(H), "--spp", "64", "--scale-range", "2",
+                              "--doses", "real"],
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     doc = tomllib.loads(fitted.read_text())
@@ -97,7 +98,7 @@ def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path
 
 def test_data_statistics_follow_the_dose(real):
     """What the fit sees: the background brightens with the dose, the object's light is veiled."""
-    st = cal.read_data(real)
+    st = cal.read_data(real, "real")
     assert st.ks == [0, 2, 4, 6] and st.doses_ml[6] == 60.0
     bg = cal.pooled(st)
     s0 = [bg[k][0] for k in st.ks]
@@ -136,3 +137,42 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, real):
         assert len(lines) == 1 and lines[0].startswith("simscatter: error:") and msg in lines[0], (what, r.stderr)
         assert not out.exists(), what
         assert not list(tmp_path.glob(".tmp-*")), what
+
+
+def _tiny_capture(folder, name, sidecar=None):
+    m = np.zeros((16, 16), bool)
+    m[5:11, 5:11] = True
+    img = np.full((16, 16, 4), 0.3, np.float32)
+    (folder / cal.MAT_DIR).mkdir(parents=True, exist_ok=True)
+    scipy.io.savemat(folder / cal.MAT_DIR / f"{name}.mat", {"images": img, "CleanWater": img, "mask": m})
+    if sidecar is not None:
+        (folder / cal.MAT_DIR / f"{name}.json").write_text(sidecar)
+
+
+def test_doses_come_from_sidecars_or_the_user_never_from_a_guess(tmp_path):
+    """Names alone do not say the dose (a twin swept at 0,20,40,60 ml could be named k = 0..3):
+    without sidecars calibrate asks for --doses ('real' = k x 10 ml, K=ML pairs or a CSV)."""
+    from simscatter.config import SpecError
+    bare = tmp_path / "bare"
+    for k in (0, 1, 2):
+        _tiny_capture(bare, f"Ball_front_{k}")
+    with pytest.raises(SpecError, match="no sidecar saying its dose.*--doses real"):
+        cal.read_data(bare)
+    assert cal.read_data(bare, cal.parse_doses("real")).doses_ml == {0: 0.0, 1: 10.0, 2: 20.0}
+    assert cal.read_data(bare, cal.parse_doses("1=20,2=40")).doses_ml == {0: 0.0, 1: 20.0, 2: 40.0}
+    (tmp_path / "d.csv").write_text("k,dose_ml\n1,25\n2,50\n")
+    assert cal.read_data(bare, cal.parse_doses(str(tmp_path / "d.csv"))).doses_ml[2] == 50.0
+    with pytest.raises(SpecError, match="gives none for k = 2"):
+        cal.read_data(bare, cal.parse_doses("1=20"))
+    side = tmp_path / "side"
+    _tiny_capture(side, "Ball_front_0")
+    _tiny_capture(side, "Ball_front_1", '{"dose_ml": 60.0}')
+    assert cal.read_data(side).doses_ml == {0: 0.0, 1: 60.0}          # the sidecar's, whatever k says
+    with pytest.raises(SpecError, match="--doses says 10 ml, its sidecar 60 ml"):
+        cal.read_data(side, "real")
+    for bad in ("1=x", "0=10", "1=-5"):
+        with pytest.raises(SpecError):
+            cal.parse_doses(bad)
+    r = _run(["--real", str(bare), "--scene", str(SCENE), "--out", str(tmp_path / "f.toml")], tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--doses" in r.stderr, r.stderr
+    assert not (tmp_path / "f.toml").exists()

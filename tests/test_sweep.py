@@ -26,7 +26,7 @@ from conftest import QUICK
 TINY = ["--width", "24", "--height", "20", "--spp", "4"]
 SWEEP = ["sweep", "--scene", str(QUICK), "--objects", "sphere,vase:glazed_ceramic", "--views", "front,left",
          "--doses", "0,30,60", "--seed", "11"] + TINY
-NAMES = [f"{o}_{v}_{k}" for o in ("Sphere", "Vase") for v in ("front", "left") for k in range(3)]
+NAMES = [f"{o}_{v}_{k}" for o in ("Sphere", "Vase") for v in ("front", "left") for k in (0, 3, 6)]
 
 
 def tree(d: Path) -> dict:
@@ -181,9 +181,9 @@ def test_layout_csvs_and_keys(reference):
 
 @pytest.mark.slow
 def test_doses_reuse_clean_and_ground_truth(reference):
-    m = {k: scipy.io.loadmat(reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.mat") for k in range(3)}
-    side = [json.loads((reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.json").read_text()) for k in range(3)]
-    for k in (1, 2):
+    m = {k: scipy.io.loadmat(reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.mat") for k in (0, 3, 6)}
+    side = [json.loads((reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.json").read_text()) for k in (0, 3, 6)]
+    for k in (3, 6):
         assert np.array_equal(m[k]["CleanWater"], m[0]["images"])
         assert np.array_equal(m[k]["mask"], m[0]["mask"]) and np.array_equal(m[k]["depth"], m[0]["depth"])
         assert not np.array_equal(m[k]["images"], m[0]["images"])
@@ -196,8 +196,8 @@ def test_rerun_verifies_and_redoes_a_damaged_sample(reference, tmp_path):
     import shutil
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
-    (out / "MuS-Polar3D_Pol" / "Sphere_left_1" / "45.png").write_bytes(b"damaged")
-    (out / "MuS-Polar3D_Mat" / "Vase_front_2.mat").unlink()
+    (out / "MuS-Polar3D_Pol" / "Sphere_left_3" / "45.png").write_bytes(b"damaged")
+    (out / "MuS-Polar3D_Mat" / "Vase_front_6.mat").unlink()
     r = _sweep(out)
     assert r.exit_code == 0, r.output
     assert "10 already done, 2 rendered" in r.output
@@ -252,12 +252,12 @@ def test_broken_mesh_fails_its_samples_the_rest_go_on(tmp_path, variant):
     assert r.exit_code == 1, r.output
     assert "2 of 4 samples failed" in r.output
     man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
-    assert man["Ball_front_1"][1] == "ok"
-    assert man["Junk_front_0"][1] == "failed" and "junk.stl" in man["Junk_front_1"][-1]
-    assert [r[0] for r in _rows(out / "all_list_withoutcleanwater.csv")[1:]] == ["Ball_front_1.mat"]
-    assert not (out / "MuS-Polar3D_Mat" / "Junk_front_1.mat").exists()
+    assert man["Ball_front_3"][1] == "ok"
+    assert man["Junk_front_0"][1] == "failed" and "junk.stl" in man["Junk_front_3"][-1]
+    assert [r[0] for r in _rows(out / "all_list_withoutcleanwater.csv")[1:]] == ["Ball_front_3.mat"]
+    assert not (out / "MuS-Polar3D_Mat" / "Junk_front_3.mat").exists()
     assert sorted(p.name for p in (out / "MuS-Polar3D_3D").iterdir()) == ["Ball.obj"]
-    assert "Junk_front_1: SpecError" in (out / "README.md").read_text()
+    assert "Junk_front_3: SpecError" in (out / "README.md").read_text()
 
 
 @pytest.mark.parametrize("extra,needle", [
@@ -369,7 +369,7 @@ def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant):
     r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front",
                                   "--doses", "0,40", "--seed", "3", "--truth", "--out", str(out)] + TINY)
     assert r.exit_code == 0, r.output
-    assert sorted(p.name for p in (out / "MuS-Polar3D_Truth").iterdir()) == ["Sphere_front_1.npz"]
+    assert sorted(p.name for p in (out / "MuS-Polar3D_Truth").iterdir()) == ["Sphere_front_4.npz"]
     man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
     assert man["Sphere_front_1"][8] == str(int(man["Sphere_front_0"][8]) + 1)  # one more file
     assert "--truth" in (out / "README.md").read_text() and "--truth True" not in (out / "README.md").read_text()
@@ -465,11 +465,11 @@ def test_enhance_is_no_damage_to_a_rerun(small, tmp_path):
     r = CliRunner().invoke(main, ["evaluate", "--dataset", str(out), "--method", "dcp", "--normals", "none",
                                   "--enhance", "dcp", "--heatmaps", "0", "--out", str(tmp_path / "rep")])
     assert r.exit_code == 0, r.output
-    mat = out / "MuS-Polar3D_Mat" / "Sphere_front_1.mat"
+    mat = out / "MuS-Polar3D_Mat" / "Sphere_front_3.mat"
     enhanced = scipy.io.loadmat(mat)["enhanced_images"]
     assert not np.array_equal(enhanced, scipy.io.loadmat(mat)["images"])
     man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
-    assert man["Sphere_front_1"][9] == hashlib.sha256(mat.read_bytes()).hexdigest()
+    assert man["Sphere_front_3"][9] == hashlib.sha256(mat.read_bytes()).hexdigest()
     r = CliRunner().invoke(main, SMALL + ["--out", str(out)])
     assert r.exit_code == 0 and "2 already done, 0 rendered" in r.output, r.output
     assert np.array_equal(scipy.io.loadmat(mat)["enhanced_images"], enhanced)
@@ -479,7 +479,7 @@ def test_enhance_is_no_damage_to_a_rerun(small, tmp_path):
     scipy.io.savemat(mat, arrays)
     r = CliRunner().invoke(main, SMALL + ["--out", str(out)])
     assert r.exit_code == 0 and "1 rendered by this run" in r.output, r.output
-    assert "changed since this sweep wrote them (Sphere_front_1): rendering them again replaces" in r.output
+    assert "changed since this sweep wrote them (Sphere_front_3): rendering them again replaces" in r.output
 
 
 def test_fixing_a_failed_mesh_and_rerunning_finishes_the_sweep(tmp_path, variant):
@@ -493,11 +493,11 @@ def test_fixing_a_failed_mesh_and_rerunning_finishes_the_sweep(tmp_path, variant
     cmd = ["sweep", "--scene", str(QUICK), "--objects", str(objs), "--views", "front", "--doses", "0,30",
            "--out", str(out)] + TINY
     assert CliRunner().invoke(main, cmd).exit_code == 1
-    ball = (out / "MuS-Polar3D_Mat" / "Ball_front_1.mat").read_bytes()
+    ball = (out / "MuS-Polar3D_Mat" / "Ball_front_3.mat").read_bytes()
     trimesh.creation.box().export(objs / "junk.stl")
     r = CliRunner().invoke(main, cmd)
     assert r.exit_code == 0 and "4/4 samples" in r.output and "2 already done, 2 rendered" in r.output, r.output
-    assert (out / "MuS-Polar3D_Mat" / "Ball_front_1.mat").read_bytes() == ball
+    assert (out / "MuS-Polar3D_Mat" / "Ball_front_3.mat").read_bytes() == ball
     # a finished sample's input may not change
     (objs / "ball.ply").write_bytes(b"")
     trimesh.creation.icosphere(subdivisions=3).export(objs / "ball.ply")
@@ -515,3 +515,21 @@ def test_ctrl_c_is_exit_130_and_says_how_to_resume(tmp_path, monkeypatch):
     assert r.exit_code == 130, r.output
     assert "interrupted" in r.output and "rerun the same command to resume" in r.output
     assert "Aborted!" not in r.output
+
+
+def test_one_rule_for_k_in_sweeps_and_renders():
+    """k = dose / 10 ml wherever the dose is a multiple of 10 ml (the real dataset's names), in a
+    sweep whatever its --doses and in a single render; other doses get free indices above."""
+    from simscatter.writers.naming import K_RULE, dose_indices, sample_index
+    from simscatter.writers.sidecar import CONVENTIONS
+    ks = {tuple(d): [s.k for s in P.plan_sweep(str(QUICK), P.parse_objects("sphere", "resin"), views=["front"],
+                                                 base_overrides={"medium.dose_levels_ml": d}, global_seed=1
+                                                 ).jobs[0].samples] for d in ([0, 30], [0, 20, 40, 60], [0, 5, 10])}
+    assert ks == {(0, 30): [0, 3], (0, 20, 40, 60): [0, 2, 4, 6], (0, 5, 10): [0, 2, 1]}
+    assert sample_index(30.0, [0, 10]) == 3 and sample_index(30.0, [0, 30]) == 3
+    levels = [0, 15, 30]
+    assert sample_index(15.0, levels) == dose_indices(levels)[1] == 4   # as a sweep over the levels names it
+    with pytest.raises(SpecError, match="pass --index K"):
+        sample_index(25.0, [0, 10])
+    assert sample_index(25.0, [0, 10], 7) == 7
+    assert CONVENTIONS["dose_index"] == K_RULE and "multiple of 10 ml" in K_RULE

@@ -15,6 +15,7 @@ import numpy as np
 from .. import __version__
 from .plan import SPLITS, Plan
 from .._atomic import atomic_write
+from ..writers.naming import all_real
 
 MESH_DIR = "MuS-Polar3D_3D"
 SPLIT_FILE = "{}_list_withoutcleanwater.csv"
@@ -129,7 +130,9 @@ def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[s
              + (f", {len(failed)} failed (see `manifest.csv`)." if failed else "."), ""]
     if plan.mode == "sweep":
         lines += [f"Objects x views x doses: {len(plan.objects)} x {len(d['views'])} ({', '.join(d['views'])}) x "
-                  f"{len(d['doses_ml'])} doses {d['doses_ml']} ml (k = index, k = 0 clean water).", ""]
+                  f"{len(d['doses_ml'])} doses {d['doses_ml']} ml (k = dose / 10 ml as in the real dataset, k = 0 clean "
+                  "water" + ("" if all_real(d["doses_ml"]) else "; doses that are not multiples of 10 ml take the "
+                             "next free k above, and only their sidecar's dose_ml says their dose") + ").", ""]
     else:
         lines += [f"{d['count']} randomized samples, each with its clean reference (k = 0; the turbid one is "
                   f"k = 1), objects taken in turn. Drawn per sample from its own generator: the material "

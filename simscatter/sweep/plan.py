@@ -32,6 +32,7 @@ from ..capture import object_name
 from ..config import SceneSpec, SpecError, load_scene, read_scene_dict
 from ..materials import load_material, materials_dir
 from ..shapes import BUILTIN_SHAPES, VIEWS
+from ..writers.naming import dose_indices
 
 SEED_DERIVATION = ("numpy SeedSequence([global_seed, sha256(object)[0:4] as uint32 LE, sha256(object)[4:8], "
                    "view index in (front, back, left, right, top), k]).generate_state(1)[0] & 0x7fffffff")
@@ -318,7 +319,7 @@ def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str],
                                           "object.texture_seed": int(rng_for(global_seed, "texture", obj.name).integers(0, 2**31 - 1))})
             samples = tuple(SampleJob(f"{obj.name}_{view}_{k}", k, float(d),
                                       derive_seed(global_seed, obj.name, view, 0 if correlated else k))
-                            for k, d in enumerate(doses))
+                            for k, d in zip(dose_indices(doses), doses))
             extra = {"mode": "sweep", "global_seed": global_seed, "seed_derivation": SEED_DERIVATION,
                      "correlated_sampling": correlated,
                      "correlated_sampling_note": (

@@ -15,6 +15,7 @@ import numpy as np
 from .. import __version__
 from ..priors import CONVENTIONS as _PRIOR_CONVENTIONS
 from ..shapes import VIEWS
+from .naming import K_RULE
 
 CONVENTIONS = {
     "stokes_frame": "x = image right, y = image up, as the camera looks at the scene (Mitsuba stokes.cpp)",
@@ -32,6 +33,7 @@ CONVENTIONS = {
                     "s33, s34 per wavelength, polarizing); 'hg' = Henyey-Greenstein with the Mie g at 550 nm "
                     "(unpolarized control)",
     "medium_spectra": "sigma_t and albedo on 360-830 nm in 10 nm steps; 360-370 nm reuse 380 nm",
+    "dose_index": K_RULE,
     "mat_keys": _PRIOR_CONVENTIONS,  # AoLP, DoLP and the polarization priors (simscatter/priors.py)
 }
 
