@@ -34,7 +34,7 @@ from .truth import TRUTH_DIR, TruthMaps, read_truth, truth_path
 
 MAT_DIR = "MuS-Polar3D_Mat"
 _NAME = re.compile(r"^(?P<object>[^_]+)_(?P<view>[^_]+)_(?P<k>\d+)$")
-DOSE_STEP_ML = 10.0  # the real dataset: k = i is i * 10 ml (used when a sample has no sidecar)
+from ..writers.naming import DOSE_STEP_ML  # noqa: E402 (k x 10 ml, used when a sample has no sidecar)
 _MAT_HEADER = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: simscatter"
 
 
