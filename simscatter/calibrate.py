@@ -34,9 +34,11 @@ ceiling_radiance are all the data fixes (a null direction of the Jacobian); the 
 scene's value and the radiances are reported for it.
 
 Not fitted (held at the scene's values, named in the output): the tank, the backdrop, the ceiling's
-height and size, the object's material. The built-in object whose name matches the data's object
-(``Sphere`` -> ``sphere``) is rendered; any other object is stood in for by the scene's object,
-which the report says (its object statistics are then a proxy).
+height and size, the object's material. Each object is rendered with the data's own mesh
+``MuS-Polar3D_3D/<Object>.obj`` where the folder has one (a twin-made set does), else the built-in
+shape named like it (``Sphere`` -> ``sphere``); any other object is stood in for by the scene's
+object, which the output warns about (its object statistics are then a proxy), as it warns when the
+fit's residuals say the twin does not explain the data (:func:`fit_warnings`).
 """
 from __future__ import annotations
 
@@ -275,6 +277,7 @@ class Table:
     seed: int
     seconds: float = 0.0
     splines: dict = field(default_factory=dict)
+    substituted: list = field(default_factory=list)  # objects without a mesh: the scene's stood in
 
     def at(self, key, light: str, q: float) -> tuple[np.ndarray, float]:
         from scipy.interpolate import CubicSpline
@@ -294,15 +297,24 @@ def _light_overrides(light: str) -> dict:
             "lighting.ceiling_radiance": 1.0 if light == "panel" else 0.0}
 
 
-def shape_for(spec: SceneSpec, object_name: str) -> str:
-    """The built-in shape named like the data's object (``Sphere`` -> ``sphere``), else the scene's."""
+MESH_DIR = "MuS-Polar3D_3D"
+
+
+def shape_for(spec: SceneSpec, object_name: str, folder: str | Path | None = None) -> tuple[str, bool]:
+    """(shape to render, whether it stands in for the object): the data's own mesh
+    ``<folder>/MuS-Polar3D_3D/<Object>.obj`` where there is one (a twin-made set has it), else the
+    built-in shape named like the object (``Sphere`` -> ``sphere``), else the scene's (a stand-in)."""
     from .shapes import BUILTIN_SHAPES
+    if folder is not None:
+        mesh = Path(folder) / MESH_DIR / f"{object_name}.obj"
+        if mesh.is_file():
+            return str(mesh.resolve()), False
     low = object_name.lower()
-    return low if low in BUILTIN_SHAPES else spec.object.shape
+    return (low, False) if low in BUILTIN_SHAPES else (spec.object.shape, True)
 
 
 def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9, width_px: int = 64,
-                height_px: int = 54, spp: int = 16, seed: int = 0, log=print) -> Table:
+                height_px: int = 54, spp: int = 16, seed: int = 0, folder=None, log=print) -> Table:
     """Render the surrogate: for each (object, view) and light, ``n_nodes`` dilutions 0 .. ``q_max``.
     Every render uses the same ``seed`` (correlated sampling: the tabulated curves are smooth in q)."""
     import time
@@ -321,10 +333,13 @@ def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9,
                                 "camera.mosaic": "off", "medium.turbidity_curve": "model"})
     mat = load_material(base.object.material)
     bg, obj, shapes = {}, {}, {}
+    substituted = set()
     eff_spp = spp
     for (o, v) in views:
-        shape = shape_for(spec, o)
+        shape, stand_in = shape_for(spec, o, folder)
         shapes[(o, v)] = shape
+        if stand_in:
+            substituted.add(o)
         bg[(o, v)], obj[(o, v)] = {}, {}
         for light in LIGHTS:
             s_l = base.with_overrides({"object.shape": shape, **_light_overrides(light)})
@@ -347,7 +362,7 @@ def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9,
             log(f"surrogate: {o}_{v} ({shape}), {light}: {n_nodes} dilutions rendered "
                 f"({time.perf_counter() - t0:.0f} s so far)")
     return Table(q_nodes=q_nodes, bg=bg, obj=obj, shapes=shapes, width_px=width_px, height_px=height_px,
-                 spp=eff_spp, seed=seed, seconds=time.perf_counter() - t0)
+                 spp=eff_spp, seed=seed, seconds=time.perf_counter() - t0, substituted=sorted(substituted))
 
 
 # --------------------------------------------------------------------------- model and residuals
@@ -546,11 +561,30 @@ def calibrate(spec: SceneSpec, folder, *, scale_range: float = 3.0, n_nodes: int
     if q_max <= 0:
         q_max = dilution(s0, 60.0, water)  # clean water only: one nominal range, never used by the data
     table = build_table(spec, [(v.object, v.view) for v in stats.views], q_max, n_nodes=n_nodes,
-                        width_px=width_px, height_px=height_px, spp=spp, seed=seed, log=log)
+                        width_px=width_px, height_px=height_px, spp=spp, seed=seed, folder=folder, log=log)
     return fit(spec, stats, table, bounds)
 
 
 # --------------------------------------------------------------------------- output
+
+#: the fit does not explain the data: reduced chi^2 above this, or a statistic beyond RESID_WARN sigma
+CHI2_WARN = 4.0
+RESID_WARN = 3.0
+
+
+def fit_warnings(f: Fit) -> list:
+    """What the user must know before trusting the fit: stand-in objects, residuals too large."""
+    out = []
+    if f.table.substituted:
+        out.append(f"no mesh for {', '.join(f.table.substituted)} (no {MESH_DIR}/<Object>.obj in the data, no "
+                   f"built-in of that name): the scene's object stood in, so their object statistics are a proxy")
+    bad = sorted((r for r in f.residuals if abs(r.weighted) > RESID_WARN), key=lambda r: -abs(r.weighted))
+    if f.chi2_reduced > CHI2_WARN or bad:
+        out.append(f"the twin does not explain the data: reduced chi^2 {f.chi2_reduced:.3g}"
+                   + (f", {len(bad)} statistics beyond {RESID_WARN:g} sigma (worst: {bad[0].what}, "
+                      f"{bad[0].weighted:+.1f} sigma)" if bad else "")
+                   + "; the fitted values are not to be trusted as they stand")
+    return out
 
 
 def _fmt(x: float) -> str:
@@ -564,7 +598,7 @@ def report_lines(f: Fit) -> list:
              f"{', '.join(f'{s.doses_ml[k]:g}' for k in s.ks)} ml; {s.saturated_fraction:.2%} of the values saturated",
              f"surrogate: {len(t.q_nodes)} dilution nodes 0..{t.q_nodes[-1]:.4g} x 2 lights per object-view, "
              f"{t.width_px}x{t.height_px} px, {t.spp} spp, seed {t.seed}, noise off; "
-             "rendered objects: " + ", ".join(f"{o}_{v} -> {sh}" for (o, v), sh in sorted(t.shapes.items())),
+             "rendered objects: " + ", ".join(f"{o}_{v} -> {Path(sh).name}" for (o, v), sh in sorted(t.shapes.items())),
              f"fit: {f.optimizer}; concentration_scale searched in [{f.scale_bounds[0]:.4g}, {f.scale_bounds[1]:.4g}]",
              f"reduced chi^2 {f.chi2_reduced:.3g}, rms weighted residual {f.rms_weighted:.3g} (sigmas: "
              f"{SIGMA_LOG_S0:g} relative on brightness, {SIGMA_DOP:g} on DoP, {SIGMA_RATIO:g} on the ratio, "
@@ -588,7 +622,7 @@ def report_lines(f: Fit) -> list:
     lines += ["", f"{'statistic':58s} {'observed':>10s} {'twin':>10s} {'resid/sigma':>11s}"]
     for r in f.residuals:
         lines.append(f"{r.what:58s} {r.observed:>10.5g} {r.predicted:>10.5g} {r.weighted:>11.3f}")
-    return lines
+    return lines + [f"warning: {w}" for w in fit_warnings(f)]
 
 
 def scene_text(f: Fit, scene_path: str | Path, out_path: str | Path, base_name: str) -> str:

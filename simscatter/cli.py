@@ -593,6 +593,8 @@ def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed,
                       spp=spp, seed=seed, doses=doses, log=lambda m: click.echo(m, err=True))
     for line in cal.report_lines(f):
         click.echo(line)
+    for w in cal.fit_warnings(f):
+        click.echo(f"simscatter: warning: {w}", err=True)
     click.echo(f"surrogate rendered in {f.table.seconds:.0f} s")
     click.echo(f"wrote {cal.write_scene(f, scene_path, out, spec.name)}")
 

@@ -176,3 +176,25 @@ def test_doses_come_from_sidecars_or_the_user_never_from_a_guess(tmp_path):
     r = _run(["--real", str(bare), "--scene", str(SCENE), "--out", str(tmp_path / "f.toml")], tmp_path)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--doses" in r.stderr, r.stderr
     assert not (tmp_path / "f.toml").exists()
+
+
+def test_the_datas_own_mesh_is_used_and_stand_ins_and_bad_fits_are_warned_about(tmp_path):
+    import dataclasses
+    from simscatter.config import load_scene
+    spec = load_scene(SCENE)
+    (tmp_path / cal.MESH_DIR).mkdir()
+    (tmp_path / cal.MESH_DIR / "Scan.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert cal.shape_for(spec, "Scan", tmp_path) == (str((tmp_path / cal.MESH_DIR / "Scan.obj").resolve()), False)
+    assert cal.shape_for(spec, "Sphere", tmp_path) == ("sphere", False)
+    assert cal.shape_for(spec, "Teapot", tmp_path) == (spec.object.shape, True)
+    table = cal.Table(q_nodes=np.zeros(4), bg={}, obj={}, shapes={}, width_px=8, height_px=8, spp=1, seed=0)
+    good = [cal.Residual("background S0, 10 ml", 1.0, 1.01, 0.8), cal.Residual("ratio", 0.5, 0.5, -1.2)]
+    f = cal.Fit(values={}, start={}, sigma_rel={}, fitted=(), held={}, null_directions=[], singular_values=[],
+                residuals=good, chi2_reduced=1.1, rms_weighted=1.0, table=table, stats=None, optimizer="",
+                scale_bounds=(0.1, 1.0), water_ml=1000.0)
+    assert cal.fit_warnings(f) == []
+    bad = dataclasses.replace(f, residuals=good + [cal.Residual("clean object S0, Teapot_front", 1.0, 2.0, 7.5)],
+                              chi2_reduced=15.0, table=dataclasses.replace(table, substituted=["Teapot"]))
+    w = cal.fit_warnings(bad)
+    assert len(w) == 2 and "Teapot" in w[0] and "stood in" in w[0]
+    assert "reduced chi^2 15" in w[1] and "1 statistics beyond 3 sigma" in w[1] and "Teapot_front, +7.5" in w[1]
