@@ -628,7 +628,8 @@ def report_lines(f: Fit) -> list:
 def scene_text(f: Fit, scene_path: str | Path, out_path: str | Path, base_name: str) -> str:
     """The fitted scene: ``base`` = the input scene, then each unknown with where its value came from."""
     out_dir = Path(out_path).resolve().parent
-    sp = Path(scene_path).resolve()
+    from .config import scene_file
+    sp = scene_file(scene_path)
     try:
         base = os.path.relpath(sp, out_dir)
     except ValueError:

@@ -96,7 +96,7 @@ def _positive_int(name: str, value: int | None) -> None:
 
 
 @main.command()
-@click.option("--scene", "scene_path", required=True, help="scene TOML file (e.g. scenes/mus_polar3d.toml)")
+@click.option("--scene", "scene_path", required=True, help="scene TOML file, or a shipped scene: mus_polar3d, quick")
 @click.option("--mesh", help="mesh file (OBJ/PLY/STL/GLB...) or a built-in shape name; default: the scene's")
 @click.option("--name", "label", help="object name in the sample name (default: from the mesh)")
 @click.option("--material", help="material preset name or TOML file; default: the scene's")
@@ -375,7 +375,7 @@ def _canonical(cmd: str, pairs) -> str:
 
 
 _sweep_common = [
-    click.option("--scene", "scene_path", required=True, help="scene TOML file"),
+    click.option("--scene", "scene_path", required=True, help="scene TOML file, or a shipped scene: mus_polar3d, quick"),
     click.option("--objects", "objects_spec", required=True,
                  help="folder with objects.csv (file,material[,name][,split]) or shapes: sphere,vase:glazed_ceramic"),
     click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output folder"),

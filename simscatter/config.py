@@ -305,10 +305,33 @@ def _merged(base: dict, over: dict) -> dict:
     return out
 
 
+def shipped_scenes() -> list[str]:
+    from ._paths import data_dir
+    return sorted(p.stem for p in data_dir("scenes").glob("*.toml"))
+
+
+def scene_file(path: str | Path, relative_to: Path | None = None) -> Path:
+    """Where a scene named ``path`` is: a file (relative to ``relative_to``, else the current folder),
+    else a shipped scene of that name (``mus_polar3d``, ``quick``; ``.toml`` optional)."""
+    p = Path(path)
+    q = p if p.is_absolute() or relative_to is None else relative_to / p
+    if q.is_file():
+        return q.resolve()
+    if len(p.parts) == 1 and p.suffix in ("", ".toml"):
+        from ._paths import data_dir
+        shipped = data_dir("scenes") / f"{p.stem}.toml"
+        if shipped.is_file():
+            return shipped.resolve()
+    where = f"relative to {relative_to}" if relative_to is not None else "relative to the current folder"
+    raise SpecError(f"scene file not found: {q} (a path {where}, or a shipped scene: "
+                    f"{', '.join(shipped_scenes())})")
+
+
 def read_scene_dict(path: str | Path, chain: tuple = (), files: list | None = None) -> dict:
     """The raw table of a scene file with its ``base`` chain merged in (not yet validated);
-    ``files`` collects the paths of the files read (the scene, then its bases)."""
-    path = Path(path)
+    ``files`` collects the paths of the files read (the scene, then its bases). ``base`` is a path
+    relative to the file that names it, or a shipped scene's name."""
+    path = scene_file(path)
     d = read_toml(path, "scene file")
     if files is not None:
         files.append(path.resolve())
@@ -317,13 +340,14 @@ def read_scene_dict(path: str | Path, chain: tuple = (), files: list | None = No
         return d
     if not isinstance(base, str) or not base:
         raise SpecError(f"{path}: base must be the path of another scene file")
-    bp = (path.parent / base).resolve()
+    bp = scene_file(base, path.parent)
     if bp in chain:
         raise SpecError(f"{path}: base files form a cycle through {bp}")
     return _merged(read_scene_dict(bp, chain + (path.resolve(),), files), d)
 
 
 def load_scene(path: str | Path) -> SceneSpec:
-    """A scene file; ``base = "other.toml"`` (relative to the file) starts from another scene and
-    overrides its keys table by table. Relative paths inside resolve against the named file."""
-    return spec_from_dict(read_scene_dict(Path(path)), source=str(Path(path).resolve()))
+    """A scene file (or a shipped scene's name: :func:`scene_file`); ``base = "other.toml"`` (relative
+    to the file) starts from another scene and overrides its keys table by table. Relative paths
+    inside resolve against the named file."""
+    return spec_from_dict(read_scene_dict(path), source=str(scene_file(path)))

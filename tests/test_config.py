@@ -85,3 +85,20 @@ def test_ceiling_light_must_be_above_the_tank():
     with pytest.raises(SpecError, match="ceiling_height_m = 0.1 must be above"):
         spec.with_overrides({"lighting.ceiling_height_m": 0.1})
     assert spec.with_overrides({"lighting.ceiling_height_m": 0.1, "lighting.ceiling_radiance": 0.0})
+
+
+def test_shipped_scenes_by_name_from_anywhere(tmp_path, monkeypatch):
+    """`--scene mus_polar3d` / `quick` / `quick.toml` work outside the clone; a user scene's `base`
+    may name one too; a missing scene says how paths resolve and which scenes ship."""
+    from click.testing import CliRunner
+    from simscatter.cli import main
+    from simscatter.config import SpecError, load_scene
+    monkeypatch.chdir(tmp_path)
+    assert load_scene("mus_polar3d").name == load_scene(DEFAULT).name
+    assert load_scene("quick.toml").render.spp == load_scene(QUICK).render.spp
+    (tmp_path / "mine.toml").write_text('base = "quick"\nname = "mine"\n[render]\nspp = 3\n')
+    assert load_scene("mine.toml").render.spp == 3
+    with pytest.raises(SpecError, match=r"relative to the current folder, or a shipped scene: mus_polar3d, quick"):
+        load_scene("nope")
+    r = CliRunner().invoke(main, ["medium", "--scene", "mus_polar3d", "--doses", "0,30"])
+    assert r.exit_code == 0, r.output

@@ -29,7 +29,7 @@ import numpy as np
 
 from .. import __version__
 from ..capture import object_name
-from ..config import SceneSpec, SpecError, load_scene, read_scene_dict
+from ..config import SceneSpec, SpecError, load_scene, read_scene_dict, scene_file
 from ..materials import load_material, materials_dir
 from ..shapes import BUILTIN_SHAPES, VIEWS
 from ..writers.naming import dose_indices
@@ -328,7 +328,7 @@ def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str],
                          "noise is seeded per dose" if correlated else
                          "each dose renders with its own derived seed (independent noise per dose)"),
                      "clean_and_ground_truth": "rendered once per object-view and reused for every dose"}
-            jobs.append(Job(f"{obj.name}_{view}", obj.name, view, str(Path(scene_path).resolve()),
+            jobs.append(Job(f"{obj.name}_{view}", obj.name, view, str(scene_file(scene_path)),
                             tuple(sorted(ovr.items())), obj.material, (), samples,
                             json.dumps(extra, sort_keys=True), truth, exr, separate))
     splits = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
@@ -443,7 +443,7 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
                  "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()} | {("ntu" if ntu_range else "dose_ml"): [lo, hi]},
                  "correlated_sampling": True,
                  "clean_and_ground_truth": "the k = 0 capture, rendered once with the same seed and reused"}
-        jobs.append(Job(f"{name}_{view}", name, view, str(Path(scene_path).resolve()),
+        jobs.append(Job(f"{name}_{view}", name, view, str(scene_file(scene_path)),
                         tuple(sorted(ovr_all.items())), obj.material, tuple(sorted(params.items())),
                         samples, json.dumps(extra, sort_keys=True), truth))
         splits_of[name] = base_split[obj.name]
