@@ -130,7 +130,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     from .writers.naming import sample_index
 
     spec = load_scene(scene_path)
-    overrides = _base_overrides(spp, width, height, seed)
+    overrides = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
     if mesh:
         p = Path(mesh)
         overrides["object.shape"] = str(p.resolve()) if p.suffix else mesh
@@ -359,6 +359,19 @@ def _base_overrides(spp, width, height, seed) -> dict:
     return {k: v for k, v in ovr.items() if v is not None}
 
 
+def _sampler_spp(spec, ovr: dict) -> dict:
+    """``ovr`` with render.spp as the scene's sampler takes it (Mitsuba's stratified sampler rounds
+    32 up to 36): the count recorded and rendered is the one said, in one plain line."""
+    from .render.scene import sampler_spp
+    s = spec.with_overrides(ovr)
+    eff = sampler_spp(s.render.sampler, s.render.spp)
+    if eff != s.render.spp:
+        click.echo(f"simscatter: note: {s.render.spp} spp rounded to {eff} spp, the nearest count the scene's "
+                   f"{s.render.sampler} sampler takes (render.sampler = \"independent\" takes any)", err=True)
+        ovr = dict(ovr, **{"render.spp": eff})
+    return ovr
+
+
 def _finish(summary, out_dir, executor) -> None:
     click.echo(f"{summary.ok}/{summary.total} samples in {out_dir} ({summary.resumed} already done, "
                f"{summary.attempted} rendered by this run, {executor.name}, {summary.seconds:.1f} s); "
@@ -420,7 +433,7 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
     from .sweep.run import run_plan
 
     spec = load_scene(scene_path)
-    ovr = _base_overrides(spp, width, height, seed)
+    ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
     if doses_text:
         ovr["medium.dose_levels_ml"] = _parse_doses(doses_text)
     ratios = parse_ratios(split_text)
@@ -456,7 +469,7 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
     from .sweep.run import run_plan
 
     spec = load_scene(scene_path)
-    ovr = _base_overrides(spp, width, height, seed)
+    ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
     lohi = _parse_doses(dose_range, "--dose-range")
     if len(lohi) != 2:
         raise SpecError(f"--dose-range = {dose_range!r} must be lo,hi")

@@ -137,3 +137,21 @@ def test_missing_scene_and_unwritable_output(tmp_path, variant):
     blocker.write_text("x")
     r = _run(["render", "--scene", str(QUICK), "--out", str(blocker / "sub")])
     assert r.exit_code == 2 and r.stderr.startswith("simscatter: error:")
+
+
+def test_spp_the_sampler_cannot_take_is_rounded_in_one_plain_line(tmp_path):
+    """--spp 5 with the stratified sampler: 9 spp, said once, no Mitsuba warning (ANSI-coloured) in
+    the output, and the sidecar records the count rendered."""
+    import json
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "simscatter.cli", "render", "--scene", str(QUICK), "--dose-ml", "0",
+                        "--width", "16", "--height", "14", "--spp", "5", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    notes = [ln for ln in r.stderr.splitlines() if "spp rounded to" in ln]
+    assert notes == ["simscatter: note: 5 spp rounded to 9 spp, the nearest count the scene's stratified sampler "
+                     "takes (render.sampler = \"independent\" takes any)"], r.stderr
+    assert "\x1b[" not in r.stdout + r.stderr and "WARN" not in r.stdout + r.stderr
+    side = json.loads((tmp_path / "o" / "MuS-Polar3D_Mat" / "Sphere_front_0.json").read_text())
+    assert side["spp"] == 9 and side["scene"]["render"]["spp"] == 9

@@ -98,6 +98,22 @@ def tank_integrator(spec: SceneSpec, switches: dict) -> dict:
     return sensor.integrator_dict(dict(tank.integrator_dict(spec), **switches), *sensor.scene_response(spec))
 
 
+def sampler_spp(sampler: str, spp: int) -> int:
+    """The samples per pixel Mitsuba's ``sampler`` takes for a request of ``spp`` (stratified and
+    multijitter round to a grid, ldsampler to a power of 4; independent takes any count), asked of
+    the sampler itself with its rounding warning silenced (callers say it in one plain line)."""
+    import mitsuba as mi
+    from . import variant
+    variant.setup()
+    logger = mi.Thread.thread().logger()
+    level = logger.log_level()
+    logger.set_log_level(mi.LogLevel.Error)
+    try:
+        return int(mi.load_dict({"type": sampler, "sample_count": int(spp)}).sample_count())
+    finally:
+        logger.set_log_level(level)
+
+
 def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients, spp: int | None = None) -> dict:
     """The Mitsuba scene as plain data, without the object (added by :func:`build_scene`)."""
     import mitsuba as mi
