@@ -125,7 +125,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     from .config import load_scene
     from .materials import load_material
     from .medium import check_dose
-    from .shapes import VIEWS
+    from .shapes import BUILTIN_SHAPES, VIEWS, resolve
     from .writers.mus_polar3d import write_samples
     from .writers.naming import sample_index
 
@@ -138,6 +138,8 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
         overrides["object.material"] = material
     spec = spec.with_overrides(overrides)  # --seed lives in the spec (render.seed) from here on
     mat = load_material(spec.object.material)
+    if spec.object.shape not in BUILTIN_SHAPES:
+        resolve(spec.object.shape, spec.source)  # an unreadable mesh is bad input, said before anything else
     if dose_ml is None:
         dose_ml = spec.medium.dose_levels_ml[-1]
     check_dose(spec, dose_ml)
@@ -283,7 +285,7 @@ def _plot_medium(path: Path, rows, fit) -> None:
                    "command (writes (H, W, 3) normals); repeatable; default: sfp; 'none' to skip")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="report folder")
 @click.option("--make-truth", is_flag=True, help="first compute missing MuS-Polar3D_Truth/<name>.npz from the sidecars "
-                                                  "(one render per sample) for the oracle")
+                                                  "(three renders per turbid sample) for the oracle")
 @click.option("--enhance", "enhance", help="write this method's output into each sample's enhanced_images")
 @click.option("--heatmaps", type=int, default=2, show_default=True, help="error heat maps for this many object-views")
 @click.option("--timeout", "timeout_s", type=float, default=600.0, show_default=True,
@@ -435,7 +437,10 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
     spec = load_scene(scene_path)
     ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
     if doses_text:
-        ovr["medium.dose_levels_ml"] = _parse_doses(doses_text)
+        dl = _parse_doses(doses_text)
+        if len(dl) < 2 or dl[0] != 0 or any(b <= a for a, b in zip(dl, dl[1:])):
+            raise SpecError(f"--doses = {doses_text!r} must start at 0 (k = 0 is clean water) and increase")
+        ovr["medium.dose_levels_ml"] = dl
     ratios = parse_ratios(split_text)
     objects = parse_objects(objects_spec, spec.object.material)
     view_list = [v.strip() for v in views.split(",") if v.strip()]
@@ -584,7 +589,8 @@ def export(dataset_dir, target, out_dir) -> None:
                    "K=ML pairs (1=10,2=20) or a CSV file with columns k,dose_ml; sidecars' doses win")
 @bad_input_is_exit_2
 def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed, scale_range, doses_text) -> None:
-    """Fit concentration_scale, the radiances and the exposure gain to captures; write a scene file."""
+    """Fit concentration_scale and the radiances to captures (the exposure gain is held: the images fix
+    only gain x radiance); write a scene file."""
     from . import calibrate as cal
     from ._outdir import check_writable
     from .config import load_scene

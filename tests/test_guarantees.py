@@ -374,6 +374,8 @@ def test_bad_input_to_render_leaves_no_out_folder(tmp_path, case):
     (["render", "--spp", "4.5"], "'--spp'"),
     (["render", "--dose-ml", "abc"], "'--dose-ml'"),
     (["sweep", "--objects", "sphere", "--spp", "x"], "'--spp'"),
+    (["render", "--mesh", "nope.obj", "--spp", "4096"], "mesh file not found"),  # before the time estimate
+    (["sweep", "--objects", "sphere", "--doses", "10,30"], "--doses = '10,30' must start at 0"),
 ])
 def test_input_errors_are_one_line_exit_2_nothing_written(tmp_path, args, needle):
     out = tmp_path / "out"
@@ -410,3 +412,16 @@ def test_huge_count_is_refused_before_planning_and_runs_print_an_estimate(tmp_pa
     r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front",
                                   "--doses", "0,30", "--out", str(tmp_path / "small")] + TINY)
     assert r.exit_code == 0 and "2 samples at 16x14 px, 4 spp: roughly 0:00:0" in r.output, r.output
+
+
+def test_messages_name_what_the_user_typed_not_internals(tmp_path):
+    from simscatter.descatter.evaluate import run
+    from simscatter.descatter.methods import load_method
+    r = CliRunner().invoke(main, ["medium", "--scene", str(QUICK), "--stock", "mayonnaise"])
+    _one_line_error(r, "unknown stock 'mayonnaise'")
+    assert "load_stock" not in r.output and "stock TOML file" in r.output
+    o = run(load_method("test_descatter:raises"), np.zeros((4, 4, 4)), {}, (4, 4, 4))
+    assert o.status == "failed" and o.message == "RuntimeError: boom"
+    helps = {cmd: CliRunner().invoke(main, [cmd, "--help"]).output for cmd in ("evaluate", "calibrate")}
+    assert "three renders per turbid sample" in helps["evaluate"] and "one render per sample" not in helps["evaluate"]
+    assert "exposure gain is held" in " ".join(helps["calibrate"].split())

@@ -29,7 +29,7 @@ import scipy.io
 from .._atomic import atomic_write, staging_dir
 from ..config import SpecError
 from . import metrics as M
-from .methods import Method, MethodSkipped, check_output
+from .methods import Method, MethodFailed, MethodSkipped, check_output
 from .truth import TRUTH_DIR, TruthMaps, read_truth, truth_path
 
 MAT_DIR = "MuS-Polar3D_Mat"
@@ -145,6 +145,8 @@ def run(method: Method, images: np.ndarray, meta: dict, shape: tuple) -> Outcome
         return Outcome("skipped", str(exc))
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - a method may raise anything: report it, go on
         msg = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+        if isinstance(exc, MethodFailed):  # "<type>: <message>" from the method's own process
+            return Outcome("failed", msg)
         return Outcome("failed", f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__)
 
 

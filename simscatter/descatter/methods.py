@@ -257,6 +257,10 @@ def _jsonable_meta(meta: dict) -> dict:
 TIMEOUT_S = 600.0
 
 
+class MethodFailed(RuntimeError):
+    """A method run in its own process failed; the message already names the error's type."""
+
+
 class MethodTimeout(RuntimeError):
     pass
 
@@ -322,7 +326,7 @@ def isolated(fn: Callable, timeout_s: float = TIMEOUT_S) -> Callable:
                                f"{os.waitstatus_to_exitcode(status)})")
         kind, value = pickle.loads(b"".join(chunks))
         if kind != "ok":
-            raise RuntimeError(value)
+            raise MethodFailed(value)
         return value
     return run
 

@@ -169,7 +169,7 @@ def stock(name: str) -> Stock:
         return _BUILTIN[name]
     except (KeyError, TypeError):
         raise ValueError(f"unknown stock {name!r}; built-in stocks: {', '.join(STOCK_NAMES)} "
-                         f"(or load a TOML file with load_stock)") from None
+                         f"(or the path of a stock TOML file)") from None
 
 
 def resolve_stock(stk) -> Stock:

@@ -105,7 +105,7 @@ def sampler_spp(sampler: str, spp: int) -> int:
     import mitsuba as mi
     from . import variant
     variant.setup()
-    logger = mi.Thread.thread().logger()
+    logger = mi.logger()
     level = logger.log_level()
     logger.set_log_level(mi.LogLevel.Error)
     try:
