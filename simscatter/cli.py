@@ -567,6 +567,8 @@ def export(dataset_dir, target, out_dir) -> None:
                + (f", {r.removed} stale links removed" if r.removed else ""))
     for p in r.lists.values():
         click.echo(str(p))
+    for w in r.warnings:
+        click.echo(f"simscatter: warning: {w}", err=True)
     click.echo(f"run {t.repo}'s train.py from {out_dir}")
 
 

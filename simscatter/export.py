@@ -59,6 +59,7 @@ class ExportResult:
     link_kind: str       # "symlink", "hardlink" or "copy" (the first entry's; all use the same when they can)
     removed: int         # stale links of an earlier export removed
     generated_lists: bool
+    warnings: list = None  # what will make the repository's training fail (empty lists, small images)
 
 
 def _read_list(p: Path) -> list[str]:
@@ -152,7 +153,27 @@ def export(dataset_dir: str | Path, target: str, out_dir: str | Path) -> ExportR
     for s in SPLITS:
         written[s] = atomic_write(folder / t.list_name.format(s), _csv(lists[s]))
     kind = "symlink" if kinds == {"symlink"} else ", ".join(sorted(kinds)) or "none"
-    return ExportResult(written, len(wanted), kind, removed, generated)
+    return ExportResult(written, len(wanted), kind, removed, generated, _warnings(lists, mats, wanted))
+
+
+#: the authors' training code takes random crops of this size [px] (their data loaders)
+CROP_PX = 256
+
+
+def _warnings(lists: dict, mats: Path, wanted: list) -> list:
+    """Empty split lists, and images smaller than the authors' crops (read from the first .mat's header)."""
+    import scipy.io
+    out = [f"the {s} list is empty: that repository's training reads it (split the objects, e.g. sweep --split 8:1:1 "
+           "with enough objects, or give objects.csv a split column)" for s in SPLITS[1:] if not lists[s]]
+    if wanted:
+        try:
+            shape = next((sh for name, sh, _ in scipy.io.whosmat(mats / wanted[0]) if name == "images"), None)
+        except Exception:  # noqa: BLE001 - an unreadable file is for the loader to report
+            shape = None
+        if shape and min(shape[:2]) < CROP_PX:
+            out.append(f"images are {shape[1]}x{shape[0]} px ({wanted[0]}), smaller than the {CROP_PX} px crops "
+                       "the authors' training takes; render at least that size (--width/--height)")
+    return out
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -235,3 +235,27 @@ def test_mosaic_stokes_go_to_the_images_size_as_block_means():
         X.block_mean(s, (3, 3))
     with pytest.raises(ValueError, match="non-finite"):
         X.write_exr(Path("/nonexistent/x.exr"), {"S0": np.full((2, 2), np.nan)})
+
+
+def test_export_warns_about_empty_lists_and_images_smaller_than_the_crops(tmp_path):
+    from simscatter.cli import main as cli_main
+    ds = tmp_path / "ds"
+    (ds / "MuS-Polar3D_Mat").mkdir(parents=True)
+    for name, h, w in (("Ball_front_1", 120, 160), ("Big_front_1", 300, 320)):
+        scipy.io.savemat(ds / "MuS-Polar3D_Mat" / f"{name}.mat", {"images": np.zeros((h, w, 4), np.float32)})
+    for split, rows in (("all", ["Ball_front_1.mat", "Big_front_1.mat"]), ("train", ["Ball_front_1.mat", "Big_front_1.mat"]),
+                        ("val", []), ("test", [])):
+        (ds / f"{split}_list_withoutcleanwater.csv").write_text("name\n" + "".join(f"{r}\n" for r in rows))
+    r = CliRunner().invoke(cli_main, ["export", "--dataset", str(ds), "--for", "mus-polar3d", "--out", str(tmp_path / "t")])
+    assert r.exit_code == 0, r.output
+    warn = [ln for ln in r.output.splitlines() if ln.startswith("simscatter: warning:")]
+    assert len(warn) == 3, r.output
+    assert "the val list is empty" in warn[0] and "the test list is empty" in warn[1]
+    assert "160x120 px (Ball_front_1.mat), smaller than the 256 px crops" in warn[2]
+    (ds / "val_list_withoutcleanwater.csv").write_text("name\nBig_front_1.mat\n")
+    (ds / "test_list_withoutcleanwater.csv").write_text("name\nBig_front_1.mat\n")
+    (ds / "MuS-Polar3D_Mat" / "Ball_front_1.mat").unlink()
+    for split in ("all", "train"):
+        (ds / f"{split}_list_withoutcleanwater.csv").write_text("name\nBig_front_1.mat\n")
+    r = CliRunner().invoke(cli_main, ["export", "--dataset", str(ds), "--for", "mus-polar3d", "--out", str(tmp_path / "t")])
+    assert r.exit_code == 0 and "warning" not in r.output, r.output
