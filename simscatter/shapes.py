@@ -68,6 +68,10 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
         mesh = trimesh.load(str(p), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for malformed files
         raise SpecError(f"cannot read mesh {p}: {type(exc).__name__}: {exc}") from None
+    if isinstance(mesh, trimesh.Trimesh) and len(mesh.faces) == 0 and p.suffix.lower() == ".ply":
+        strips = _ply_strips(p)  # triangle strips (common in public scans), which trimesh skips
+        if strips is not None:
+            mesh = trimesh.Trimesh(vertices=strips[0], faces=strips[1], process=False)
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise SpecError(f"mesh {p} has no triangles")
     bad = int((~np.isfinite(np.asarray(mesh.vertices, np.float64))).any(axis=1).sum())
@@ -75,6 +79,44 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
         raise SpecError(f"mesh {p} has {bad} vertices with non-finite (NaN/Inf) coordinates")
     mesh.process()  # what process=True does: merge duplicate vertices, drop unused ones
     return mesh
+
+
+def strips_to_faces(strips) -> np.ndarray:
+    """Triangles (n, 3) of triangle strips (index sequences; -1 restarts a strip), every other one
+    flipped so all keep the strip's winding; degenerate ones (a repeated index) dropped."""
+    faces = []
+    for strip in strips:
+        seq = np.asarray(strip, np.int64).ravel()
+        for run in np.split(seq, np.flatnonzero(seq < 0)):
+            run = run[run >= 0]
+            for i in range(len(run) - 2):
+                a, b, c = run[i:i + 3]
+                if a != b and b != c and a != c:
+                    faces.append((b, a, c) if i % 2 else (a, b, c))
+    return np.asarray(faces, np.int64).reshape(-1, 3)
+
+
+def _ply_strips(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices, triangles) of a PLY whose faces are a ``tristrips`` element (trimesh's PLY reader
+    parses the element but makes no faces of it); None when there is none or it cannot be read."""
+    from trimesh.exchange import ply
+    try:
+        with open(path, "rb") as f:
+            elements, is_ascii, _ = ply._parse_header(f)
+            if "tristrips" not in elements or "vertex" not in elements:
+                return None
+            (ply._ply_ascii if is_ascii else ply._ply_binary)(elements, f)
+        vd = elements["vertex"]["data"]
+        vertices = np.column_stack([np.asarray(vd[k], np.float64).ravel() for k in ("x", "y", "z")])
+        raw = elements["tristrips"]["data"]["vertex_indices"]
+        if getattr(raw, "dtype", None) is not None and raw.dtype.names:  # binary: (count, indices) records
+            raw = raw[raw.dtype.names[-1]]
+        faces = strips_to_faces(list(raw))
+    except Exception:  # noqa: BLE001 - a file trimesh cannot parse has no triangles we can read
+        return None
+    if not len(faces) or faces.max() >= len(vertices):
+        return None
+    return vertices, faces
 
 
 def resolve(shape: str, relative_to: str | Path | None = None) -> tuple[trimesh.Trimesh, str]:

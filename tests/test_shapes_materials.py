@@ -149,3 +149,32 @@ def test_texture_coordinates_without_an_image_keep_the_material_albedo(tmp_path)
     lin = vertex_albedo(load_mesh(tmp_path / "tex.obj"))
     assert lin is not None and np.allclose(lin, ((230 / 255 + 0.055) / 1.055) ** 2.4, atol=1e-3)
     assert vertex_albedo(trimesh.creation.icosphere(1)) is None
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "binary_little_endian"])
+def test_ply_triangle_strips_are_triangulated(tmp_path, encoding):
+    """A PLY whose faces are a `tristrips` element (-1 restarts a strip), as many public scans are:
+    a 4 x 3 vertex grid in two strips, 12 triangles, all facing +z (the strips' winding kept)."""
+    import numpy as np
+    from simscatter.shapes import load_mesh
+    nx, ny = 4, 3
+    xs, ys = np.meshgrid(np.arange(nx, dtype=np.float32), np.arange(ny, dtype=np.float32))
+    verts = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(nx * ny, np.float32)])
+    seq = []
+    for r in range(ny - 1):
+        if seq:
+            seq.append(-1)
+        for c in range(nx):
+            seq += [(r + 1) * nx + c, r * nx + c]
+    head = (f"ply\nformat {encoding} 1.0\nelement vertex {len(verts)}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement tristrips 1\nproperty list int int vertex_indices\nend_header\n")
+    if encoding == "ascii":
+        body = "".join(f"{x:g} {y:g} {z:g}\n" for x, y, z in verts) + f"{len(seq)} " + " ".join(map(str, seq)) + "\n"
+        (tmp_path / "grid.ply").write_text(head + body)
+    else:
+        (tmp_path / "grid.ply").write_bytes(head.encode() + verts.astype("<f4").tobytes()
+                                            + np.array([len(seq)] + seq, "<i4").tobytes())
+    m = load_mesh(tmp_path / "grid.ply")
+    assert len(m.faces) == 2 * (nx - 1) * (ny - 1)
+    assert m.area == pytest.approx((nx - 1) * (ny - 1))
+    assert np.allclose(m.face_normals, [0, 0, 1])
