@@ -105,3 +105,24 @@ def test_water_segment_matches_analytic(traced):
     # on the mask the path ends at the sphere: shorter than the tank depth minus its radius
     assert gt.water_path_m[gt.mask].max() < spec.tank.inner_depth_m / 2
     assert np.all(gt.water_path_m > 0) and np.all(np.isfinite(gt.water_path_m))
+
+
+@pytest.mark.slow
+def test_no_pixel_ray_leaks_into_the_vase(variant):
+    """At 1224x1024, front, a pixel-centre ray (row 355, column 602) slipped between two triangles of
+    the closed built-in vase and hit its inside (depth 0.540 m against 0.471 m around it, normal y
+    flipped); such rays are traced again just off the centre. No isolated depth jump is left."""
+    from scipy import ndimage
+    from simscatter.config import load_scene
+    from simscatter.simulate import Shot
+    from conftest import DEFAULT
+    spec = load_scene(DEFAULT).with_overrides({"render.width_px": 1224, "render.height_px": 1024,
+                                               "object.shape": "vase"})
+    shot = Shot(spec, load_material(spec.object.material), "front", 0.0)
+    gt = shot.trace(shot.scene(clean=True, spp=1))
+    d, n = gt.depth_m, gt.normal_cam
+    ring = np.delete(d[354:357, 601:604].ravel(), 4)
+    assert abs(d[355, 602] - np.median(ring)) < 0.002 and n[355, 602, 1] > 0.5
+    inner = ndimage.binary_erosion(gt.mask, iterations=2)
+    jumps = inner & (np.abs(d - ndimage.median_filter(d, size=3)) > 0.02)
+    assert not jumps.any(), np.argwhere(jumps)[:5]

@@ -50,6 +50,7 @@ def _follow(scene, ray, ptrs, iors, origin, forward):
     normal = mi.Vector3f(0.0)
     depth = mi.Float(0.0)
     point, face = mi.Point3f(0.0), mi.UInt32(0)
+    back = mi.Bool(False)  # the object's hit faces away from the ray (seen from inside it)
     in_water = mi.Bool(False)  # on the first stretch of water (entered, not yet left)
     w_entry, w_dir, w_len = mi.Point3f(0.0), mi.Vector3f(0.0), mi.Float(0.0)
     for _ in range(MAX_INTERFACES):
@@ -67,6 +68,7 @@ def _follow(scene, ray, ptrs, iors, origin, forward):
         depth = dr.select(on_obj, dr.dot(si.p - origin, forward), depth)
         point = dr.select(on_obj, si.p, point)
         face = dr.select(on_obj, si.prim_index, face)
+        back = dr.select(on_obj, dr.dot(si.n, ray.d) > 0, back)
 
         active = on_glass | on_water
         if not dr.any(active):
@@ -88,7 +90,24 @@ def _follow(scene, ray, ptrs, iors, origin, forward):
         w_dir = dr.select(enters, d_new, w_dir)
         in_water = enters
         ray = dr.select(active, si.spawn_ray(d_new), ray)
-    return hit, normal, depth, (w_entry, w_dir, w_len), (point, face)
+    return hit, normal, depth, (w_entry, w_dir, w_len), (point, face, back)
+
+
+def _closed(shape) -> bool:
+    """Whether a Mitsuba mesh is closed (every edge shared by exactly two triangles)."""
+    import mitsuba as mi
+    try:
+        f = np.asarray(mi.traverse(shape)["faces"], np.int64).reshape(-1, 3)
+    except Exception:  # noqa: BLE001 - not a mesh with a face buffer: treat as open
+        return False
+    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return bool(len(counts)) and bool((counts == 2).all())
+
+
+#: where a pixel-centre ray slips through a closed mesh between two triangles (the intersection test
+#: is not watertight) it is traced again this far off the centre [px]
+RETRACE_OFFSET_PX = 1e-3
 
 
 def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> GroundTruth:
@@ -97,38 +116,50 @@ def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> Gro
 
     W, H = cam.width_px, cam.height_px
     as_ptr = getattr(mi, "ShapePtr", lambda s: s)  # scalar variants compare Shape objects directly
-    ptrs = tuple(as_ptr(_shape(scene, k)) for k in (OBJECT_ID, GLASS_ID, WATER_ID))
+    shapes = tuple(_shape(scene, k) for k in (OBJECT_ID, GLASS_ID, WATER_ID))
+    ptrs = tuple(as_ptr(x) for x in shapes)
     sensor = scene.sensors()[0]
     origin = mi.Point3f(*cam.origin_m)
     forward = mi.Vector3f(*cam.forward)
     iors = (glass_ior, water_ior)
-    if mi.variant().startswith("scalar"):
-        # one Python call per pixel: slow, but the scalar variant is only the no-LLVM fallback
-        mask = np.zeros(H * W, bool)
-        n_world = np.zeros((H * W, 3))
-        depth_np = np.zeros(H * W)
-        entry, wdir, wlen = np.zeros((H * W, 3)), np.zeros((H * W, 3)), np.zeros(H * W)
-        point, face = np.zeros((H * W, 3)), np.zeros(H * W, np.int64)
-        for i in range(H * W):
-            pos = mi.Point2f(((i % W) + 0.5) / W, ((i // W) + 0.5) / H)
-            ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
-            h, n, d, (we, wd, wl), (hp, hf) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
-            point[i], face[i] = (hp[0], hp[1], hp[2]), int(hf)
-            mask[i], n_world[i], depth_np[i] = bool(h), (n[0], n[1], n[2]), float(d)
-            entry[i], wdir[i], wlen[i] = (we[0], we[1], we[2]), (wd[0], wd[1], wd[2]), float(wl)
-    else:
-        idx = dr.arange(mi.UInt32, W * H)
-        pos = mi.Point2f((mi.Float(idx % W) + 0.5) / W, (mi.Float(idx // W) + 0.5) / H)
-        ray, _ = sensor.sample_ray(mi.Float(0.0), mi.Float(0.5), pos, mi.Point2f(0.5, 0.5))
-        hit, normal, depth, (we, wd, wl), (hp, hf) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
-        mask = np.array(hit, dtype=bool)
+
+    def run(px: np.ndarray, py: np.ndarray):
+        """Trace the rays through film positions (px, py) [px]; numpy arrays per ray."""
+        n = len(px)
+        if mi.variant().startswith("scalar"):
+            # one Python call per pixel: slow, but the scalar variant is only the no-LLVM fallback
+            out = [np.zeros(n, bool), np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3)),
+                   np.zeros(n), np.zeros((n, 3)), np.zeros(n, np.int64), np.zeros(n, bool)]
+            for i in range(n):
+                pos = mi.Point2f(px[i] / W, py[i] / H)
+                ray, _ = sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
+                h, nn, d, (we, wd, wl), (hp, hf, hb) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
+                vals = (bool(h), (nn[0], nn[1], nn[2]), float(d), (we[0], we[1], we[2]), (wd[0], wd[1], wd[2]),
+                        float(wl), (hp[0], hp[1], hp[2]), int(hf), bool(hb))
+                for a, v in zip(out, vals):
+                    a[i] = v
+            return out
+        pos = mi.Point2f(mi.Float(px / W), mi.Float(py / H))
+        ray, _ = sensor.sample_ray(dr.zeros(mi.Float, n), mi.Float(0.5), pos, mi.Point2f(0.5, 0.5))
+        hit, normal, depth, (we, wd, wl), (hp, hf, hb) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
 
         def vec(v):
             return np.stack([np.array(c, dtype=np.float64) for c in (v.x, v.y, v.z)], axis=-1)
-        n_world, entry, wdir, point = vec(normal), vec(we), vec(wd), vec(hp)
-        face = np.array(hf, dtype=np.int64)
-        depth_np = np.array(depth, dtype=np.float64)
-        wlen = np.array(wl, dtype=np.float64)
+        return [np.array(hit, dtype=bool), vec(normal), np.array(depth, dtype=np.float64), vec(we), vec(wd),
+                np.array(wl, dtype=np.float64), vec(hp), np.array(hf, dtype=np.int64), np.array(hb, dtype=bool)]
+
+    idx = np.arange(W * H)
+    res = run(idx % W + 0.5, idx // W + 0.5)
+    if _closed(shapes[0]):  # a closed object seen from outside is never hit from inside: a leak
+        for dx, dy in ((RETRACE_OFFSET_PX, RETRACE_OFFSET_PX), (-RETRACE_OFFSET_PX, RETRACE_OFFSET_PX)):
+            leak = np.flatnonzero(res[0] & res[8])
+            if not len(leak):
+                break
+            again = run(leak % W + 0.5 + dx, leak // W + 0.5 + dy)
+            fixed = ~(again[0] & again[8])
+            for a, b in zip(res, again):
+                a[leak[fixed]] = b[fixed]
+    mask, n_world, depth_np, entry, wdir, wlen, point, face = res[:8]
 
     mask = mask.reshape(H, W)
     rot = cam.world_to_camera()[:3, :3]
