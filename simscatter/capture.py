@@ -57,19 +57,6 @@ def object_name(label: str) -> str:
     return name
 
 
-#: seconds per pixel x spp of one sample on 2 cores: BENCHMARKS.md "Captures per hour" (sweep path,
-#: 128x107 px, 64 spp: 6.96-7.93 s per sample), the cost taken as linear in pixels x spp and cores
-SECONDS_PER_PX_SPP_2_CORES = 7.45 / (128 * 107 * 64)
-
-
-def estimate(n_samples: int, width_px: int, height_px: int, spp: int, cores: int) -> tuple[float, str]:
-    """(seconds, a line saying so): the rough render time of ``n_samples``, printed before a run."""
-    s = n_samples * width_px * height_px * spp * SECONDS_PER_PX_SPP_2_CORES * 2 / max(cores, 1)
-    return s, (f"{n_samples} samples at {width_px}x{height_px} px, {spp} spp: roughly "
-               f"{int(s // 3600)}:{int(s % 3600 // 60):02d}:{int(s % 60):02d} on {cores} cores "
-               "(BENCHMARKS.md's rate, linear in pixels x spp)")
-
-
 def spectrum_effect(spec: SceneSpec, coeffs: MediumCoefficients) -> dict:
     """What ``lighting.spectrum`` does for this camera and medium: a grey surface's brightness
     relative to flat light of the same 560 nm radiance, and the medium's extinction averaged over

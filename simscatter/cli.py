@@ -126,7 +126,7 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     from .materials import load_material
     from .medium import check_dose
     from .shapes import BUILTIN_SHAPES, VIEWS, resolve
-    from .writers.mus_polar3d import write_samples
+    from .writers.mus_polar3d import MAT_BYTES_PER_PX, size_line, write_samples
     from .writers.naming import sample_index
 
     spec = load_scene(scene_path)
@@ -148,12 +148,10 @@ def render(scene_path, mesh, label, material, dose_ml, k, view, spp, width, heig
     kk = sample_index(dose_ml, spec.medium.dose_levels_ml, k)
     out = Path(out_dir)
 
-    from .capture import estimate
     from .progress import Progress
-    from .sweep.executors import cores
-    seconds, line = estimate(1 + (dose_ml > 0), spec.width_px, spec.height_px, spec.render.spp, cores())
-    if seconds > 60:
-        click.echo(f"simscatter: {line}", err=True)
+    n_write = 1 + (dose_ml > 0)
+    if n_write * MAT_BYTES_PER_PX * spec.width_px * spec.height_px > 100e6:  # a full-size render: say what lands
+        click.echo(f"simscatter: {size_line(n_write, spec.width_px, spec.height_px, spec.render.spp)}", err=True)
     t0 = time.perf_counter()
     with writing(out):  # the folder's lock (a sweep writing there refuses this); bad input leaves no folder
         refuse_other_kind(out, "render")

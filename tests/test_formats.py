@@ -9,6 +9,8 @@ import csv
 import os
 from pathlib import Path
 
+import io
+
 import numpy as np
 import pytest
 import scipy.io
@@ -259,3 +261,20 @@ def test_export_warns_about_empty_lists_and_images_smaller_than_the_crops(tmp_pa
         (ds / f"{split}_list_withoutcleanwater.csv").write_text("name\nBig_front_1.mat\n")
     r = CliRunner().invoke(cli_main, ["export", "--dataset", str(ds), "--for", "mus-polar3d", "--out", str(tmp_path / "t")])
     assert r.exit_code == 0 and "warning" not in r.output, r.output
+
+
+def test_mat_bytes_per_pixel_is_what_a_sample_holds(tmp_path):
+    """The size said before a run (MAT_BYTES_PER_PX) is the sum of the written .mat's arrays."""
+    from simscatter.writers.mus_polar3d import MAT_BYTES_PER_PX, mat_bytes
+    from simscatter.capture import Capture
+    from simscatter.render.groundtruth import GroundTruth
+    h, w = 10, 12
+    mask = np.zeros((h, w), bool)
+    mask[3:7, 4:9] = True
+    imgs = np.random.default_rng(0).uniform(0.05, 0.9, (h, w, 4)).astype(np.float32)
+    normal = np.stack([np.zeros((h, w)), np.zeros((h, w)), mask * 1.0], -1).astype(np.float32)
+    gt = GroundTruth(mask, normal, np.where(mask, 0.5, 0.0).astype(np.float32))
+    cap = Capture("Disk_front_1", imgs, imgs, gt, {"material": {"ior": 1.5}, "scene": {"tank": {"water_ior": 1.333}}})
+    arrays = scipy.io.loadmat(io.BytesIO(mat_bytes(cap)))
+    nbytes = sum(v.nbytes for k, v in arrays.items() if not k.startswith("__"))
+    assert nbytes == MAT_BYTES_PER_PX * 12 * 10

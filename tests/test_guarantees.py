@@ -374,7 +374,7 @@ def test_bad_input_to_render_leaves_no_out_folder(tmp_path, case):
     (["render", "--spp", "4.5"], "'--spp'"),
     (["render", "--dose-ml", "abc"], "'--dose-ml'"),
     (["sweep", "--objects", "sphere", "--spp", "x"], "'--spp'"),
-    (["render", "--mesh", "nope.obj", "--spp", "4096"], "mesh file not found"),  # before the time estimate
+    (["render", "--mesh", "nope.obj", "--width", "1224", "--height", "1024"], "mesh file not found"),  # before the size line
     (["sweep", "--objects", "sphere", "--doses", "10,30"], "--doses = '10,30' must start at 0"),
 ])
 def test_input_errors_are_one_line_exit_2_nothing_written(tmp_path, args, needle):
@@ -397,9 +397,8 @@ def test_out_naming_a_file_and_an_absurd_calibration_are_one_line(tmp_path):
 # ---- 14: a set too large to plan is refused at once; a long run says how long first ---------------
 
 @pytest.mark.slow
-def test_huge_count_is_refused_before_planning_and_runs_print_an_estimate(tmp_path, variant):
+def test_huge_count_is_refused_before_planning_and_runs_say_what_they_write(tmp_path, variant):
     import resource
-    from simscatter.capture import estimate
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.monotonic()
     r = CliRunner().invoke(main, ["pretrain", "--scene", str(QUICK), "--objects", "sphere", "--count", "100000000",
@@ -407,11 +406,12 @@ def test_huge_count_is_refused_before_planning_and_runs_print_an_estimate(tmp_pa
     _one_line_error(r, "GiB to plan")
     assert time.monotonic() - t0 < 10 and resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 200_000
     assert not (tmp_path / "out").exists()
-    seconds, line = estimate(1, 1224, 1024, 2**20, 2)  # --spp 2^20 at full size: days, and it says so
-    assert seconds > 30 * 86400 and "2^20" not in line and "1048576 spp" in line
     r = CliRunner().invoke(main, ["sweep", "--scene", str(QUICK), "--objects", "sphere", "--views", "front",
                                   "--doses", "0,30", "--out", str(tmp_path / "small")] + TINY)
-    assert r.exit_code == 0 and "2 samples at 16x14 px, 4 spp: roughly 0:00:0" in r.output, r.output
+    # no time from a stale rate (the bar's ETA is measured); the size of what lands, an upper bound
+    assert r.exit_code == 0 and "2 samples at 16x14 px, 4 spp: up to 0.0296 MB per sample's .mat" in r.output, r.output
+    mats = sorted((tmp_path / "small" / "MuS-Polar3D_Mat").glob("*.mat"))
+    assert len(mats) == 2 and all(p.stat().st_size <= 1.1 * 16 * 14 * 132 + 4096 for p in mats)
 
 
 def test_messages_name_what_the_user_typed_not_internals(tmp_path):

@@ -96,12 +96,11 @@ def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progr
             if len(skip) < len(job.samples):
                 tasks.append((job, skip))
         bar = Progress(len(plan.samples()), resumed, stream) if progress else None
-        if tasks and progress:
-            from ..capture import estimate
-            from .executors import cores
+        if tasks and progress:  # what lands; the bar's ETA is measured as samples finish
+            from ..writers.mus_polar3d import size_line
             spec = tasks[0][0].spec()
             todo = sum(len(j.samples) - len(skip) for j, skip in tasks)
-            bar.stream.write(f"simscatter: {estimate(todo, spec.width_px, spec.height_px, spec.render.spp, cores())[1]}\n")
+            bar.stream.write(f"simscatter: {size_line(todo, spec.width_px, spec.height_px, spec.render.spp)}\n")
             bar.stream.flush()
 
         def record_plan():

@@ -43,6 +43,20 @@ EXR_DIR = "MuS-Polar3D_EXR"
 _MAT_HEADER = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: simscatter"
 
 
+#: a sample's .mat before compression [bytes per pixel]: float32 images, CleanWater, enhanced_images
+#: (4 channels each), P (5), Diffuse, Specular1, Specular2 (3 each), AoLP, AoLP_rad, DoLP, IrawD,
+#: IrawS, depth (1 each) = 32 x 4 bytes, I_Normal_gt (3 x uint8) and mask (1); compression gains
+#: little on noisy floats (a full-size sample, 1224x1024 px: 165 MB before, about 110 MB after)
+MAT_BYTES_PER_PX = 32 * 4 + 3 + 1
+
+
+def size_line(n_samples: int, width_px: int, height_px: int, spp: int) -> str:
+    """What a run will write, said before it: samples, size and the .mat bytes (an upper bound)."""
+    per = MAT_BYTES_PER_PX * width_px * height_px / 1e6
+    return (f"{n_samples} samples at {width_px}x{height_px} px, {spp} spp: up to {per:.3g} MB per sample's .mat "
+            f"({MAT_BYTES_PER_PX} bytes per pixel before compression), {n_samples * per:.3g} MB in all")
+
+
 def _png(path: Path, array: np.ndarray) -> None:
     Image.fromarray(array).save(path, format="PNG", optimize=False)
 
