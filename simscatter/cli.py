@@ -366,7 +366,7 @@ def _sampler_spp(spec, ovr: dict) -> dict:
     s = spec.with_overrides(ovr)
     eff = sampler_spp(s.render.sampler, s.render.spp)
     if eff != s.render.spp:
-        click.echo(f"simscatter: note: {s.render.spp} spp rounded to {eff} spp, the nearest count the scene's "
+        click.echo(f"simscatter: note: {s.render.spp} spp rounded up to {eff} spp, the next count the scene's "
                    f"{s.render.sampler} sampler takes (render.sampler = \"independent\" takes any)", err=True)
         ovr = dict(ovr, **{"render.spp": eff})
     return ovr

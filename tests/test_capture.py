@@ -149,8 +149,8 @@ def test_spp_the_sampler_cannot_take_is_rounded_in_one_plain_line(tmp_path):
                         "--width", "16", "--height", "14", "--spp", "5", "--out", str(tmp_path / "o")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    notes = [ln for ln in r.stderr.splitlines() if "spp rounded to" in ln]
-    assert notes == ["simscatter: note: 5 spp rounded to 9 spp, the nearest count the scene's stratified sampler "
+    notes = [ln for ln in r.stderr.splitlines() if "spp rounded up to" in ln]
+    assert notes == ["simscatter: note: 5 spp rounded up to 9 spp, the next count the scene's stratified sampler "
                      "takes (render.sampler = \"independent\" takes any)"], r.stderr
     assert "\x1b[" not in r.stdout + r.stderr and "WARN" not in r.stdout + r.stderr
     side = json.loads((tmp_path / "o" / "MuS-Polar3D_Mat" / "Sphere_front_0.json").read_text())

@@ -28,13 +28,13 @@ import scipy.io
 
 from .._atomic import atomic_write, staging_dir
 from ..config import SpecError
+from ..writers.naming import DOSE_STEP_ML  # k x 10 ml: the real dataset's names (a sample without a sidecar)
 from . import metrics as M
 from .methods import Method, MethodFailed, MethodSkipped, check_output
 from .truth import TRUTH_DIR, TruthMaps, read_truth, truth_path
 
 MAT_DIR = "MuS-Polar3D_Mat"
 _NAME = re.compile(r"^(?P<object>[^_]+)_(?P<view>[^_]+)_(?P<k>\d+)$")
-from ..writers.naming import DOSE_STEP_ML  # noqa: E402 (k x 10 ml, used when a sample has no sidecar)
 _MAT_HEADER = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: simscatter"
 
 
