@@ -112,7 +112,7 @@ def _run(args):
     (["--view", "under"], "--view"),
     (["--mesh", "JUNK"], "cannot read mesh|no triangles"),
     (["--mesh", "EMPTY"], "cannot read mesh|no triangles"),
-    (["--dose-ml", "15"], "not one of the scene's dose levels"),
+    (["--dose-ml", "15"], "nor one of the scene's dose levels"),
 ])
 def test_bad_input_exit_2_no_partial_sample(tmp_path, variant, extra, needle):
     junk = tmp_path / "junk.stl"

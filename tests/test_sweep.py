@@ -371,7 +371,7 @@ def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant):
     assert r.exit_code == 0, r.output
     assert sorted(p.name for p in (out / "MuS-Polar3D_Truth").iterdir()) == ["Sphere_front_4.npz"]
     man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
-    assert man["Sphere_front_1"][8] == str(int(man["Sphere_front_0"][8]) + 1)  # one more file
+    assert man["Sphere_front_4"][8] == str(int(man["Sphere_front_0"][8]) + 1)  # one more file
     assert "--truth" in (out / "README.md").read_text() and "--truth True" not in (out / "README.md").read_text()
     ev = tmp_path / "ev"
     r = CliRunner().invoke(main, ["evaluate", "--dataset", str(out), "--method", "identity", "--method", "oracle",

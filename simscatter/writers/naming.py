@@ -6,6 +6,7 @@ A dose that is not (5 ml, 25 ml) cannot be named by that rule; in a set of doses
 ``--doses``) such doses take the next free indices above every index the rule could give a dose of
 the set, in increasing order of dose: ``0, 5, 10, 15, 20`` ml -> k = 0, 3, 1, 4, 2. Their names then
 do not say the dose; the sidecar's ``dose_ml`` does (``calibrate`` reads it, or is told the doses).
+A pretraining set names each drawn sample its own object, its turbid capture k = 1.
 """
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ DOSE_STEP_ML = 10.0
 #: the rule as the sidecars' conventions state it
 K_RULE = ("k in <Object>_<view>_<k>: k = dose_ml / 10 where the dose is a multiple of 10 ml (the real dataset's "
           "rule, k = 0 clean water); other doses of a sweep take the next free indices above the largest "
-          "dose / 10 of the sweep, in increasing order of dose, and only dose_ml says their dose")
+          "dose / 10 of the sweep, in increasing order of dose, and only dose_ml says their dose; a pretraining "
+          "set's turbid sample is k = 1 whatever its (drawn) dose")
 
 
 def real_index(dose_ml: float) -> int | None:
