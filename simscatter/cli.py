@@ -17,6 +17,7 @@ import click
 from .config import SpecError
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
 #: measured in BENCHMARKS.md (scalar variant, turbid tank render, Mie plugin vs built-in hg)
 SCALAR_MIE_SLOWDOWN = 80
 
@@ -53,9 +54,12 @@ class _Main(click.Group):
         except click.ClickException as exc:
             cmd = exc.ctx.command_path if getattr(exc, "ctx", None) is not None else "simscatter"
             _fail(f"{exc.format_message()} (see '{cmd} --help')")
-        except click.Abort:
-            click.echo("Aborted!", err=True)
-            sys.exit(1)
+        except click.Abort:  # Ctrl-C (exit 1 is "finished, some samples failed")
+            words = list(sys.argv[1:] if args is None else args)
+            resumable = bool(words) and words[0] in ("sweep", "pretrain")
+            click.echo("simscatter: interrupted" + ("; finished samples are kept: rerun the same command to "
+                                                    "resume" if resumable else ""), err=True)
+            sys.exit(EXIT_INTERRUPTED)
         sys.exit(rv if isinstance(rv, int) else 0)
 
 
@@ -93,14 +97,16 @@ def _positive_int(name: str, value: int | None) -> None:
 
 
 @main.command()
-@click.option("--scene", "scene_path", required=True, help="scene TOML file (e.g. scenes/mus_polar3d.toml)")
+@click.option("--scene", "scene_path", required=True, help="scene TOML file, or a shipped scene: mus_polar3d, quick")
 @click.option("--mesh", help="mesh file (OBJ/PLY/STL/GLB...) or a built-in shape name; default: the scene's")
 @click.option("--name", "label", help="object name in the sample name (default: from the mesh)")
 @click.option("--material", help="material preset name or TOML file; default: the scene's")
 @click.option("--dose-ml", "dose_text", default=None,
               help="emulsion dose [ml], or several (10,30,60: rendered from one set of paths, one sample each); "
                    "default: the scene's last level")
-@click.option("--index", "k", type=int, default=None, help="dose index k in the name (one dose only; default: from the scene's levels)")
+@click.option("--index", "k", type=int, default=None,
+              help="dose index k in the name (one dose only; default: dose / 10 ml, the real dataset's rule; other "
+                   "doses: their k among the scene's levels)")
 @click.option("--view", default="front", show_default=True, help="front, back, left, right or top")
 @click.option("--spp", type=int, help="samples per pixel")
 @click.option("--width", type=int, help="image width [px] (default: sensor width / 2)")
@@ -118,16 +124,17 @@ def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, he
     of the same object-view render in one pass (one sample each, the clean reference once)."""
     import time
 
-    from ._outdir import writing
-    from .capture import capture_series, dose_index, passes
+    from ._outdir import refuse_other_kind, writing
+    from .capture import capture_series, passes
     from .config import load_scene
     from .materials import load_material
     from .medium import check_dose
-    from .shapes import VIEWS
-    from .writers.mus_polar3d import write_sample
+    from .shapes import BUILTIN_SHAPES, VIEWS, resolve
+    from .writers.mus_polar3d import MAT_BYTES_PER_PX, size_line, write_samples
+    from .writers.naming import sample_index
 
     spec = load_scene(scene_path)
-    overrides = _base_overrides(spp, width, height, seed)
+    overrides = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
     if mesh:
         p = Path(mesh)
         overrides["object.shape"] = str(p.resolve()) if p.suffix else mesh
@@ -135,6 +142,8 @@ def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, he
         overrides["object.material"] = material
     spec = spec.with_overrides(overrides)  # --seed lives in the spec (render.seed) from here on
     mat = load_material(spec.object.material)
+    if spec.object.shape not in BUILTIN_SHAPES:
+        resolve(spec.object.shape, spec.source)  # an unreadable mesh is bad input, said before anything else
     try:   # (each dose is checked against the tank by check_dose below)
         doses = [float(x) for x in dose_text.split(",")] if dose_text is not None else [spec.medium.dose_levels_ml[-1]]
     except ValueError:
@@ -147,20 +156,18 @@ def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, he
         check_dose(spec, d)
     if view not in VIEWS:
         raise SpecError(f"--view = {view!r}; choose one of {', '.join(VIEWS)}")
-    ks = {d: dose_index(spec, d, k) for d in doses}
+    ks = {d: sample_index(d, spec.medium.dose_levels_ml, k) for d in doses}
     if len(set(ks.values())) != len(ks):
         raise SpecError(f"--dose-ml {dose_text}: two doses would get the same name")
-    dose_ml = max(doses)
     out = Path(out_dir)
 
-    from .capture import estimate
     from .progress import Progress
-    from .sweep.executors import cores
-    seconds, line = estimate(1 + (dose_ml > 0), spec.width_px, spec.height_px, spec.render.spp, cores())
-    if seconds > 60:
-        click.echo(f"simscatter: {line}", err=True)
+    n_write = len(set(doses) | {0.0})
+    if n_write * MAT_BYTES_PER_PX * spec.width_px * spec.height_px > 100e6:  # a full-size render: say what lands
+        click.echo(f"simscatter: {size_line(n_write, spec.width_px, spec.height_px, spec.render.spp)}", err=True)
     t0 = time.perf_counter()
     with writing(out):  # the folder's lock (a sweep writing there refuses this); bad input leaves no folder
+        refuse_other_kind(out, "render")
         prog = Progress("render")
         seed_ = spec.render.seed
         turbid = [d for d in doses if d > 0]
@@ -178,11 +185,9 @@ def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, he
                     prog.note(f"rendering the diffuse/specular split of {cap.name}")
                     add_separation(cap, spec, mat, view)
         prog.note("writing")
-        written = []
         t1 = time.perf_counter()
-        for cap in [clean] + samples:  # the clean reference first: a turbid sample never lands without it
-            if cap is not None:
-                written += write_sample(out, cap, exr=exr)
+        # all or none: a turbid sample never lands without its clean reference
+        written = write_samples(out, [c for c in [clean] + samples if c is not None], exr=exr)
         t_write = time.perf_counter() - t1
     for p in written:
         click.echo(str(p))
@@ -302,7 +307,7 @@ def _plot_medium(path: Path, rows, fit) -> None:
                    "command (writes (H, W, 3) normals); repeatable; default: sfp; 'none' to skip")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="report folder")
 @click.option("--make-truth", is_flag=True, help="first compute missing MuS-Polar3D_Truth/<name>.npz from the sidecars "
-                                                  "(one render per sample) for the oracle")
+                                                  "(three renders per turbid sample) for the oracle")
 @click.option("--enhance", "enhance", help="write this method's output into each sample's enhanced_images")
 @click.option("--heatmaps", type=int, default=2, show_default=True, help="error heat maps for this many object-views")
 @click.option("--timeout", "timeout_s", type=float, default=600.0, show_default=True,
@@ -342,6 +347,10 @@ def evaluate(dataset_dir, method_names, predictor_names, out_dir, make_truth, en
     n_fail = sum(r["status"] == "failed" for r in res.image_rows + res.normal_rows)
     click.echo(f"evaluated {len({r['name'] for r in res.image_rows})} samples x {len(methods)} methods"
                f"{f', {n_fail} failures (see report.md)' if n_fail else ''}; wrote {Path(out_dir) / 'report.md'}")
+    for name, why in res.bad_samples:
+        click.echo(f"simscatter: {name} could not be evaluated: {why}", err=True)
+    if res.bad_samples:  # finished, some samples failed (their files): exit 1, as a sweep's
+        sys.exit(1)
 
 
 # --- sweeps and pretraining sets (simscatter.sweep) ---------------------------------------------
@@ -374,6 +383,19 @@ def _base_overrides(spp, width, height, seed) -> dict:
     return {k: v for k, v in ovr.items() if v is not None}
 
 
+def _sampler_spp(spec, ovr: dict) -> dict:
+    """``ovr`` with render.spp as the scene's sampler takes it (Mitsuba's stratified sampler rounds
+    32 up to 36): the count recorded and rendered is the one said, in one plain line."""
+    from .render.scene import sampler_spp
+    s = spec.with_overrides(ovr)
+    eff = sampler_spp(s.render.sampler, s.render.spp)
+    if eff != s.render.spp:
+        click.echo(f"simscatter: note: {s.render.spp} spp rounded up to {eff} spp, the next count the scene's "
+                   f"{s.render.sampler} sampler takes (render.sampler = \"independent\" takes any)", err=True)
+        ovr = dict(ovr, **{"render.spp": eff})
+    return ovr
+
+
 def _finish(summary, out_dir, executor) -> None:
     click.echo(f"{summary.ok}/{summary.total} samples in {out_dir} ({summary.resumed} already done, "
                f"{summary.attempted} rendered by this run, {executor.name}, {summary.seconds:.1f} s); "
@@ -390,7 +412,7 @@ def _canonical(cmd: str, pairs) -> str:
 
 
 _sweep_common = [
-    click.option("--scene", "scene_path", required=True, help="scene TOML file"),
+    click.option("--scene", "scene_path", required=True, help="scene TOML file, or a shipped scene: mus_polar3d, quick"),
     click.option("--objects", "objects_spec", required=True,
                  help="folder with objects.csv (file,material[,name][,split]) or shapes: sphere,vase:glazed_ceramic"),
     click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output folder"),
@@ -438,9 +460,12 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
     from .sweep.run import run_plan
 
     spec = load_scene(scene_path)
-    ovr = _base_overrides(spp, width, height, seed)
+    ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
     if doses_text:
-        ovr["medium.dose_levels_ml"] = _parse_doses(doses_text)
+        dl = _parse_doses(doses_text)
+        if len(dl) < 2 or dl[0] != 0 or any(b <= a for a, b in zip(dl, dl[1:])):
+            raise SpecError(f"--doses = {doses_text!r} must start at 0 (k = 0 is clean water) and increase")
+        ovr["medium.dose_levels_ml"] = dl
     ratios = parse_ratios(split_text)
     objects = parse_objects(objects_spec, spec.object.material)
     view_list = [v.strip() for v in views.split(",") if v.strip()]
@@ -480,7 +505,7 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
     from .sweep.run import run_plan
 
     spec = load_scene(scene_path)
-    ovr = _base_overrides(spp, width, height, seed)
+    ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
     lohi = _parse_doses(dose_range, "--dose-range")
     if len(lohi) != 2:
         raise SpecError(f"--dose-range = {dose_range!r} must be lo,hi")
@@ -574,6 +599,8 @@ def export(dataset_dir, target, out_dir) -> None:
                + (f", {r.removed} stale links removed" if r.removed else ""))
     for p in r.lists.values():
         click.echo(str(p))
+    for w in r.warnings:
+        click.echo(f"simscatter: warning: {w}", err=True)
     click.echo(f"run {t.repo}'s train.py from {out_dir}")
 
 
@@ -591,9 +618,13 @@ def export(dataset_dir, target, out_dir) -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="surrogate render seed (in the output)")
 @click.option("--scale-range", type=float, default=3.0, show_default=True,
               help="search concentration_scale within [scene / r, scene x r]")
+@click.option("--doses", "doses_text",
+              help="the doses of captures without a sidecar: 'real' (k x 10 ml, the real dataset's names), "
+                   "K=ML pairs (1=10,2=20) or a CSV file with columns k,dose_ml; sidecars' doses win")
 @bad_input_is_exit_2
-def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed, scale_range) -> None:
-    """Fit concentration_scale, the radiances and the exposure gain to captures; write a scene file."""
+def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed, scale_range, doses_text) -> None:
+    """Fit concentration_scale and the radiances to captures (the exposure gain is held: the images fix
+    only gain x radiance); write a scene file."""
     from . import calibrate as cal
     from ._outdir import check_writable
     from .config import load_scene
@@ -606,14 +637,17 @@ def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed,
     out = Path(out_path)
     if out.is_dir():
         raise SpecError(f"--out {out_path} is a folder; name the scene file to write (e.g. fitted.toml)")
-    cal.read_data(real_dir)  # bad input fails here, before any rendering
+    doses = cal.parse_doses(doses_text)
+    cal.read_data(real_dir, doses)  # bad input fails here, before any rendering
     if not out.parent.exists():
         raise SpecError(f"--out {out_path}: folder {out.parent} does not exist")
     check_writable(out.parent)
     f = cal.calibrate(spec, real_dir, scale_range=scale_range, n_nodes=n_nodes, width_px=width, height_px=height,
-                      spp=spp, seed=seed, log=lambda m: click.echo(m, err=True))
+                      spp=spp, seed=seed, doses=doses, log=lambda m: click.echo(m, err=True))
     for line in cal.report_lines(f):
         click.echo(line)
+    for w in cal.fit_warnings(f):
+        click.echo(f"simscatter: warning: {w}", err=True)
     click.echo(f"surrogate rendered in {f.table.seconds:.0f} s")
     click.echo(f"wrote {cal.write_scene(f, scene_path, out, spec.name)}")
 

@@ -55,7 +55,8 @@ def real(tmp_path_factory, default_scene):
 def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path, default_scene):
     fitted = tmp_path / "fitted.toml"
     r = subprocess.run(EXE + ["--real", str(real), "--scene", str(default_scene), "--out", str(fitted), "--nodes", "6",
-                              "--width", str(W), "--height", str(H), "--spp", "64", "--scale-range", "2"],
+                              "--width", str(W), "--height", str(H), "--spp", "64", "--scale-range", "2",
+                              "--doses", "real"],
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     doc = tomllib.loads(fitted.read_text())
@@ -94,7 +95,7 @@ def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path
 
 def test_data_statistics_follow_the_dose(real):
     """What the fit sees: the background brightens with the dose, the object's light is veiled."""
-    st = cal.read_data(real)
+    st = cal.read_data(real, "real")
     assert st.ks == [0, 2, 4, 6] and st.doses_ml[6] == 60.0
     bg = cal.pooled(st)
     s0 = [bg[k][0] for k in st.ks]
@@ -133,3 +134,64 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, real, default
         assert len(lines) == 1 and lines[0].startswith("simscatter: error:") and msg in lines[0], (what, r.stderr)
         assert not out.exists(), what
         assert not list(tmp_path.glob(".tmp-*")), what
+
+
+def _tiny_capture(folder, name, sidecar=None):
+    m = np.zeros((16, 16), bool)
+    m[5:11, 5:11] = True
+    img = np.full((16, 16, 4), 0.3, np.float32)
+    (folder / cal.MAT_DIR).mkdir(parents=True, exist_ok=True)
+    scipy.io.savemat(folder / cal.MAT_DIR / f"{name}.mat", {"images": img, "CleanWater": img, "mask": m})
+    if sidecar is not None:
+        (folder / cal.MAT_DIR / f"{name}.json").write_text(sidecar)
+
+
+def test_doses_come_from_sidecars_or_the_user_never_from_a_guess(tmp_path, default_scene):
+    """Names alone do not say the dose (a twin swept at 0,20,40,60 ml could be named k = 0..3):
+    without sidecars calibrate asks for --doses ('real' = k x 10 ml, K=ML pairs or a CSV)."""
+    from simscatter.config import SpecError
+    bare = tmp_path / "bare"
+    for k in (0, 1, 2):
+        _tiny_capture(bare, f"Ball_front_{k}")
+    with pytest.raises(SpecError, match="no sidecar saying its dose.*--doses real"):
+        cal.read_data(bare)
+    assert cal.read_data(bare, cal.parse_doses("real")).doses_ml == {0: 0.0, 1: 10.0, 2: 20.0}
+    assert cal.read_data(bare, cal.parse_doses("1=20,2=40")).doses_ml == {0: 0.0, 1: 20.0, 2: 40.0}
+    (tmp_path / "d.csv").write_text("k,dose_ml\n1,25\n2,50\n")
+    assert cal.read_data(bare, cal.parse_doses(str(tmp_path / "d.csv"))).doses_ml[2] == 50.0
+    with pytest.raises(SpecError, match="gives none for k = 2"):
+        cal.read_data(bare, cal.parse_doses("1=20"))
+    side = tmp_path / "side"
+    _tiny_capture(side, "Ball_front_0")
+    _tiny_capture(side, "Ball_front_1", '{"dose_ml": 60.0}')
+    assert cal.read_data(side).doses_ml == {0: 0.0, 1: 60.0}          # the sidecar's, whatever k says
+    with pytest.raises(SpecError, match="--doses says 10 ml, its sidecar 60 ml"):
+        cal.read_data(side, "real")
+    for bad in ("1=x", "0=10", "1=-5"):
+        with pytest.raises(SpecError):
+            cal.parse_doses(bad)
+    r = _run(["--real", str(bare), "--scene", str(default_scene), "--out", str(tmp_path / "f.toml")], tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--doses" in r.stderr, r.stderr
+    assert not (tmp_path / "f.toml").exists()
+
+
+def test_the_datas_own_mesh_is_used_and_stand_ins_and_bad_fits_are_warned_about(tmp_path, default_scene):
+    import dataclasses
+    from simscatter.config import load_scene
+    spec = load_scene(default_scene)
+    (tmp_path / cal.MESH_DIR).mkdir()
+    (tmp_path / cal.MESH_DIR / "Scan.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert cal.shape_for(spec, "Scan", tmp_path) == (str((tmp_path / cal.MESH_DIR / "Scan.obj").resolve()), False)
+    assert cal.shape_for(spec, "Sphere", tmp_path) == ("sphere", False)
+    assert cal.shape_for(spec, "Teapot", tmp_path) == (spec.object.shape, True)
+    table = cal.Table(q_nodes=np.zeros(4), bg={}, obj={}, shapes={}, width_px=8, height_px=8, spp=1, seed=0)
+    good = [cal.Residual("background S0, 10 ml", 1.0, 1.01, 0.8), cal.Residual("ratio", 0.5, 0.5, -1.2)]
+    f = cal.Fit(values={}, start={}, sigma_rel={}, fitted=(), held={}, null_directions=[], singular_values=[],
+                residuals=good, chi2_reduced=1.1, rms_weighted=1.0, table=table, stats=None, optimizer="",
+                scale_bounds=(0.1, 1.0), water_ml=1000.0)
+    assert cal.fit_warnings(f) == []
+    bad = dataclasses.replace(f, residuals=good + [cal.Residual("clean object S0, Teapot_front", 1.0, 2.0, 7.5)],
+                              chi2_reduced=15.0, table=dataclasses.replace(table, substituted=["Teapot"]))
+    w = cal.fit_warnings(bad)
+    assert len(w) == 2 and "Teapot" in w[0] and "stood in" in w[0]
+    assert "reduced chi^2 15" in w[1] and "1 statistics beyond 3 sigma" in w[1] and "Teapot_front, +7.5" in w[1]

@@ -104,7 +104,7 @@ def test_same_seed_same_bytes_other_seed_differs(rendered):
     (["--view", "under"], "--view"),
     (["--mesh", "JUNK"], "cannot read mesh|no triangles"),
     (["--mesh", "EMPTY"], "cannot read mesh|no triangles"),
-    (["--dose-ml", "15"], "not one of the scene's dose levels"),
+    (["--dose-ml", "15"], "nor one of the scene's dose levels"),
 ])
 def test_bad_input_exit_2_no_partial_sample(tmp_path, variant, extra, needle, quick_scene, cli):
     junk = tmp_path / "junk.stl"
@@ -129,3 +129,21 @@ def test_missing_scene_and_unwritable_output(tmp_path, variant, quick_scene, cli
     blocker.write_text("x")
     r = cli(["render", "--scene", str(quick_scene), "--out", str(blocker / "sub")])
     assert r.exit_code == 2 and r.stderr.startswith("simscatter: error:")
+
+
+def test_spp_the_sampler_cannot_take_is_rounded_in_one_plain_line(tmp_path, quick_scene):
+    """--spp 5 with the stratified sampler: 9 spp, said once, no Mitsuba warning (ANSI-coloured) in
+    the output, and the sidecar records the count rendered."""
+    import json
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "simscatter.cli", "render", "--scene", str(quick_scene), "--dose-ml", "0",
+                        "--width", "16", "--height", "14", "--spp", "5", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    notes = [ln for ln in r.stderr.splitlines() if "spp rounded up to" in ln]
+    assert notes == ["simscatter: note: 5 spp rounded up to 9 spp, the next count the scene's stratified sampler "
+                     "takes (render.sampler = \"independent\" takes any)"], r.stderr
+    assert "\x1b[" not in r.stdout + r.stderr and "WARN" not in r.stdout + r.stderr
+    side = json.loads((tmp_path / "o" / "MuS-Polar3D_Mat" / "Sphere_front_0.json").read_text())
+    assert side["spp"] == 9 and side["scene"]["render"]["spp"] == 9

@@ -9,6 +9,8 @@ import csv
 import os
 from pathlib import Path
 
+import io
+
 import numpy as np
 import pytest
 import scipy.io
@@ -231,3 +233,43 @@ def test_mosaic_stokes_go_to_the_images_size_as_block_means():
         X.block_mean(s, (3, 3))
     with pytest.raises(ValueError, match="non-finite"):
         X.write_exr(Path("/nonexistent/x.exr"), {"S0": np.full((2, 2), np.nan)})
+
+
+def test_export_warns_about_empty_lists_and_images_smaller_than_the_crops(tmp_path, cli):
+    ds = tmp_path / "ds"
+    (ds / "MuS-Polar3D_Mat").mkdir(parents=True)
+    for name, h, w in (("Ball_front_1", 120, 160), ("Big_front_1", 300, 320)):
+        scipy.io.savemat(ds / "MuS-Polar3D_Mat" / f"{name}.mat", {"images": np.zeros((h, w, 4), np.float32)})
+    for split, rows in (("all", ["Ball_front_1.mat", "Big_front_1.mat"]), ("train", ["Ball_front_1.mat", "Big_front_1.mat"]),
+                        ("val", []), ("test", [])):
+        (ds / f"{split}_list_withoutcleanwater.csv").write_text("name\n" + "".join(f"{r}\n" for r in rows))
+    r = cli(["export", "--dataset", str(ds), "--for", "mus-polar3d", "--out", str(tmp_path / "t")])
+    assert r.exit_code == 0, r.output
+    warn = [ln for ln in r.output.splitlines() if ln.startswith("simscatter: warning:")]
+    assert len(warn) == 3, r.output
+    assert "the val list is empty" in warn[0] and "the test list is empty" in warn[1]
+    assert "160x120 px (Ball_front_1.mat), smaller than the 256 px crops" in warn[2]
+    (ds / "val_list_withoutcleanwater.csv").write_text("name\nBig_front_1.mat\n")
+    (ds / "test_list_withoutcleanwater.csv").write_text("name\nBig_front_1.mat\n")
+    (ds / "MuS-Polar3D_Mat" / "Ball_front_1.mat").unlink()
+    for split in ("all", "train"):
+        (ds / f"{split}_list_withoutcleanwater.csv").write_text("name\nBig_front_1.mat\n")
+    r = cli(["export", "--dataset", str(ds), "--for", "mus-polar3d", "--out", str(tmp_path / "t")])
+    assert r.exit_code == 0 and "warning" not in r.output, r.output
+
+
+def test_mat_bytes_per_pixel_is_what_a_sample_holds(tmp_path):
+    """The size said before a run (MAT_BYTES_PER_PX) is the sum of the written .mat's arrays."""
+    from simscatter.writers.mus_polar3d import MAT_BYTES_PER_PX, mat_bytes
+    from simscatter.capture import Capture
+    from simscatter.render.groundtruth import GroundTruth
+    h, w = 10, 12
+    mask = np.zeros((h, w), bool)
+    mask[3:7, 4:9] = True
+    imgs = np.random.default_rng(0).uniform(0.05, 0.9, (h, w, 4)).astype(np.float32)
+    normal = np.stack([np.zeros((h, w)), np.zeros((h, w)), mask * 1.0], -1).astype(np.float32)
+    gt = GroundTruth(mask, normal, np.where(mask, 0.5, 0.0).astype(np.float32))
+    cap = Capture("Disk_front_1", imgs, imgs, gt, {"material": {"ior": 1.5}, "scene": {"tank": {"water_ior": 1.333}}})
+    arrays = scipy.io.loadmat(io.BytesIO(mat_bytes(cap)))
+    nbytes = sum(v.nbytes for k, v in arrays.items() if not k.startswith("__"))
+    assert nbytes == MAT_BYTES_PER_PX * 12 * 10

@@ -207,7 +207,7 @@ def test_evaluate_reports_bad_samples_and_runaway_methods_and_goes_on(tmp_path, 
              "--method", "identity", "--method", "test_guarantees:_exits",
              "--method", "test_guarantees:_hang", "--method", shell_hang, "--timeout", "1.5"])
     seconds = time.monotonic() - t0
-    assert r.exit_code == 0, r.output
+    assert r.exit_code == 1, r.output  # finished, some samples failed
     rows = list(__import__("csv").DictReader(open(out / "image_metrics.csv")))
     by = {(x["name"], x["method"]): x for x in rows}
     reasons = {"NanClean": "non-finite values (NaN/Inf) in 'CleanWater'", "BadJson": "not readable JSON",
@@ -308,7 +308,7 @@ def test_failed_start_leaves_nothing_and_the_folder_open(tmp_path, variant, quic
 
 # ---- 9: a full disk during render ----------------------------------------------------------------
 
-def test_full_disk_during_render_never_leaves_a_turbid_sample_without_its_clean(tmp_path, monkeypatch, variant, quick_scene, cli):
+def test_full_disk_during_render_writes_both_samples_or_neither(tmp_path, monkeypatch, variant, quick_scene, cli):
     real = Path.write_bytes
     mats = []
 
@@ -321,11 +321,16 @@ def test_full_disk_during_render_never_leaves_a_turbid_sample_without_its_clean(
     monkeypatch.setattr(Path, "write_bytes", full_after_one_mat)
     out = tmp_path / "out"
     r = cli(["render", "--scene", str(quick_scene), "--dose-ml", "30", "--index", "1",
-             "--out", str(out)] + TINY)
-    _one_line_error(r, "No space left on device")
+                                  "--out", str(out)] + TINY)
+    # the render's progress notes (after 3 s, on a loaded machine) come before the one error line
+    lines = [ln for ln in r.output.splitlines() if ln.strip() and not ln.startswith("simscatter: render:")]
+    assert r.exit_code == 2 and len(lines) == 1, r.output
+    assert lines[0].startswith("simscatter: error:") and "No space left on device" in lines[0]
     assert str(out) in r.output and "Sphere_front_" in r.output
     m = out / "MuS-Polar3D_Mat"
-    assert (m / "Sphere_front_0.mat").exists() and not (m / "Sphere_front_1.mat").exists()
+    # both or neither (the disk filled while staging the second sample: the first never lands either)
+    assert not (m / "Sphere_front_0.mat").exists() and not (m / "Sphere_front_1.mat").exists()
+    assert not list((out / "MuS-Polar3D_Pol").iterdir())
     assert _leftovers(out) == []
 
 
@@ -365,6 +370,8 @@ def test_bad_input_to_render_leaves_no_out_folder(tmp_path, case, quick_scene, r
     (["render", "--spp", "4.5"], "'--spp'"),
     (["render", "--dose-ml", "abc"], "--dose-ml = 'abc' must be a number"),
     (["sweep", "--objects", "sphere", "--spp", "x"], "'--spp'"),
+    (["render", "--mesh", "nope.obj", "--width", "1224", "--height", "1024"], "mesh file not found"),  # before the size line
+    (["sweep", "--objects", "sphere", "--doses", "10,30"], "--doses = '10,30' must start at 0"),
 ])
 def test_input_errors_are_one_line_exit_2_nothing_written(tmp_path, args, needle, quick_scene, cli):
     out = tmp_path / "out"
@@ -386,9 +393,8 @@ def test_out_naming_a_file_and_an_absurd_calibration_are_one_line(tmp_path, quic
 # ---- 14: a set too large to plan is refused at once; a long run says how long first ---------------
 
 @pytest.mark.slow
-def test_huge_count_is_refused_before_planning_and_runs_print_an_estimate(tmp_path, variant, quick_scene, cli):
+def test_huge_count_is_refused_before_planning_and_runs_say_what_they_write(tmp_path, variant, quick_scene, cli):
     import resource
-    from simscatter.capture import estimate
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.monotonic()
     r = cli(["pretrain", "--scene", str(quick_scene), "--objects", "sphere", "--count", "100000000",
@@ -396,8 +402,22 @@ def test_huge_count_is_refused_before_planning_and_runs_print_an_estimate(tmp_pa
     _one_line_error(r, "GiB to plan")
     assert time.monotonic() - t0 < 10 and resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 200_000
     assert not (tmp_path / "out").exists()
-    seconds, line = estimate(1, 1224, 1024, 2**20, 2)  # --spp 2^20 at full size: days, and it says so
-    assert seconds > 30 * 86400 and "2^20" not in line and "1048576 spp" in line
     r = cli(["sweep", "--scene", str(quick_scene), "--objects", "sphere", "--views", "front",
-             "--doses", "0,30", "--out", str(tmp_path / "small")] + TINY)
-    assert r.exit_code == 0 and "2 samples at 16x14 px, 4 spp: roughly 0:00:0" in r.output, r.output
+                                  "--doses", "0,30", "--out", str(tmp_path / "small")] + TINY)
+    # no time from a stale rate (the bar's ETA is measured); the size of what lands, an upper bound
+    assert r.exit_code == 0 and "2 samples at 16x14 px, 4 spp: up to 0.0296 MB per sample's .mat" in r.output, r.output
+    mats = sorted((tmp_path / "small" / "MuS-Polar3D_Mat").glob("*.mat"))
+    assert len(mats) == 2 and all(p.stat().st_size <= 1.1 * 16 * 14 * 132 + 4096 for p in mats)
+
+
+def test_messages_name_what_the_user_typed_not_internals(tmp_path, quick_scene, cli):
+    from simscatter.descatter.evaluate import run
+    from simscatter.descatter.methods import load_method
+    r = cli(["medium", "--scene", str(quick_scene), "--stock", "mayonnaise"])
+    _one_line_error(r, "unknown stock 'mayonnaise'")
+    assert "load_stock" not in r.output and "stock TOML file" in r.output
+    o = run(load_method("test_descatter:raises"), np.zeros((4, 4, 4)), {}, (4, 4, 4))
+    assert o.status == "failed" and o.message == "RuntimeError: boom"
+    helps = {cmd: cli([cmd, "--help"]).output for cmd in ("evaluate", "calibrate")}
+    assert "three renders per turbid sample" in helps["evaluate"] and "one render per sample" not in helps["evaluate"]
+    assert "exposure gain is held" in " ".join(helps["calibrate"].split())

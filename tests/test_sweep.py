@@ -22,7 +22,7 @@ from simscatter.sweep import plan as P
 TINY = ["--width", "24", "--height", "20", "--spp", "4"]
 SWEEP_ARGS = ["--objects", "sphere,vase:glazed_ceramic", "--views", "front,left",
               "--doses", "0,30,60", "--seed", "11"] + TINY
-NAMES = [f"{o}_{v}_{k}" for o in ("Sphere", "Vase") for v in ("front", "left") for k in range(3)]
+NAMES = [f"{o}_{v}_{k}" for o in ("Sphere", "Vase") for v in ("front", "left") for k in (0, 3, 6)]
 
 
 def tree(d: Path) -> dict:
@@ -185,9 +185,9 @@ def test_layout_csvs_and_keys(reference):
 
 @pytest.mark.slow
 def test_doses_reuse_clean_and_ground_truth(reference):
-    m = {k: scipy.io.loadmat(reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.mat") for k in range(3)}
-    side = [json.loads((reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.json").read_text()) for k in range(3)]
-    for k in (1, 2):
+    m = {k: scipy.io.loadmat(reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.mat") for k in (0, 3, 6)}
+    side = [json.loads((reference / "MuS-Polar3D_Mat" / f"Vase_left_{k}.json").read_text()) for k in (0, 3, 6)]
+    for k in (3, 6):
         assert np.array_equal(m[k]["CleanWater"], m[0]["images"])
         assert np.array_equal(m[k]["mask"], m[0]["mask"]) and np.array_equal(m[k]["depth"], m[0]["depth"])
         assert not np.array_equal(m[k]["images"], m[0]["images"])
@@ -200,8 +200,8 @@ def test_rerun_verifies_and_redoes_a_damaged_sample(reference, tmp_path, run_swe
     import shutil
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
-    (out / "MuS-Polar3D_Pol" / "Sphere_left_1" / "45.png").write_bytes(b"damaged")
-    (out / "MuS-Polar3D_Mat" / "Vase_front_2.mat").unlink()
+    (out / "MuS-Polar3D_Pol" / "Sphere_left_3" / "45.png").write_bytes(b"damaged")
+    (out / "MuS-Polar3D_Mat" / "Vase_front_6.mat").unlink()
     r = run_sweep(out)
     assert r.exit_code == 0, r.output
     assert "10 already done, 2 rendered" in r.output
@@ -256,12 +256,12 @@ def test_broken_mesh_fails_its_samples_the_rest_go_on(tmp_path, variant, quick_s
     assert r.exit_code == 1, r.output
     assert "2 of 4 samples failed" in r.output
     man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
-    assert man["Ball_front_1"][1] == "ok"
-    assert man["Junk_front_0"][1] == "failed" and "junk.stl" in man["Junk_front_1"][-1]
-    assert [r[0] for r in _rows(out / "all_list_withoutcleanwater.csv")[1:]] == ["Ball_front_1.mat"]
-    assert not (out / "MuS-Polar3D_Mat" / "Junk_front_1.mat").exists()
+    assert man["Ball_front_3"][1] == "ok"
+    assert man["Junk_front_0"][1] == "failed" and "junk.stl" in man["Junk_front_3"][-1]
+    assert [r[0] for r in _rows(out / "all_list_withoutcleanwater.csv")[1:]] == ["Ball_front_3.mat"]
+    assert not (out / "MuS-Polar3D_Mat" / "Junk_front_3.mat").exists()
     assert sorted(p.name for p in (out / "MuS-Polar3D_3D").iterdir()) == ["Ball.obj"]
-    assert "Junk_front_1: SpecError" in (out / "README.md").read_text()
+    assert "Junk_front_3: SpecError" in (out / "README.md").read_text()
 
 
 @pytest.mark.parametrize("extra,needle", [
@@ -373,9 +373,9 @@ def test_sweep_with_truth_feeds_the_evaluations_oracle(tmp_path, variant, quick_
     r = cli(["sweep", "--scene", str(quick_scene), "--objects", "sphere", "--views", "front",
              "--doses", "0,40", "--seed", "3", "--truth", "--out", str(out)] + TINY)
     assert r.exit_code == 0, r.output
-    assert sorted(p.name for p in (out / "MuS-Polar3D_Truth").iterdir()) == ["Sphere_front_1.npz"]
+    assert sorted(p.name for p in (out / "MuS-Polar3D_Truth").iterdir()) == ["Sphere_front_4.npz"]
     man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
-    assert man["Sphere_front_1"][8] == str(int(man["Sphere_front_0"][8]) + 1)  # one more file
+    assert man["Sphere_front_4"][8] == str(int(man["Sphere_front_0"][8]) + 1)  # one more file
     assert "--truth" in (out / "README.md").read_text() and "--truth True" not in (out / "README.md").read_text()
     ev = tmp_path / "ev"
     r = cli(["evaluate", "--dataset", str(out), "--method", "identity", "--method", "oracle",
@@ -427,3 +427,113 @@ def test_atomic_writes_leave_no_temporary_and_keep_the_usual_mode(tmp_path):
             Path(tmp).write_bytes(b"half")
             raise RuntimeError("killed mid-write")
     assert p.read_bytes() == b"x\n" and sorted(q.name for q in tmp_path.iterdir()) == ["a.csv"]
+
+
+# ---- one folder, one kind; changes the project made; inputs of unfinished samples (issue 28) ----
+
+SMALL = ["sweep", "--scene", "quick", "--objects", "sphere", "--views", "front", "--doses", "0,30",
+         "--seed", "5"] + TINY
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory, variant, cli):
+    out = tmp_path_factory.mktemp("small") / "s"
+    r = cli(SMALL + ["--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_render_and_sweep_refuse_each_others_folders(small, tmp_path, cli, quick_scene):
+    import shutil
+    out = tmp_path / "s"
+    shutil.copytree(small, out)
+    before = tree(out)
+    r = cli(["render", "--scene", str(quick_scene), "--dose-ml", "0", "--width", "16",
+                                  "--height", "14", "--spp", "1", "--out", str(out)])
+    assert r.exit_code == 2 and "holds a sweep" in r.output, r.output
+    assert tree(out) == before
+    loose = tmp_path / "loose"
+    r = cli(["render", "--scene", str(quick_scene), "--dose-ml", "0", "--width", "16",
+                                  "--height", "14", "--spp", "1", "--out", str(loose)])
+    assert r.exit_code == 0, r.output
+    before = tree(loose)
+    r = cli(SMALL + ["--out", str(loose)])
+    assert r.exit_code == 2 and "holds samples a sweep did not make" in r.output, r.output
+    assert tree(loose) == before
+
+
+def test_enhance_is_no_damage_to_a_rerun(small, tmp_path, cli):
+    import shutil
+    out = tmp_path / "s"
+    shutil.copytree(small, out)
+    r = cli(["evaluate", "--dataset", str(out), "--method", "dcp", "--normals", "none",
+                                  "--enhance", "dcp", "--heatmaps", "0", "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    mat = out / "MuS-Polar3D_Mat" / "Sphere_front_3.mat"
+    enhanced = scipy.io.loadmat(mat)["enhanced_images"]
+    assert not np.array_equal(enhanced, scipy.io.loadmat(mat)["images"])
+    man = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
+    assert man["Sphere_front_3"][9] == hashlib.sha256(mat.read_bytes()).hexdigest()
+    r = cli(SMALL + ["--out", str(out)])
+    assert r.exit_code == 0 and "2 already done, 0 rendered" in r.output, r.output
+    assert np.array_equal(scipy.io.loadmat(mat)["enhanced_images"], enhanced)
+    # an edit simscatter did not make is damage: rendered again, and the rerun says it replaces it
+    arrays = {k: v for k, v in scipy.io.loadmat(mat).items() if not k.startswith("__")}
+    arrays["images"] = arrays["images"] * 0.5
+    scipy.io.savemat(mat, arrays)
+    r = cli(SMALL + ["--out", str(out)])
+    assert r.exit_code == 0 and "1 rendered by this run" in r.output, r.output
+    assert "changed since this sweep wrote them (Sphere_front_3): rendering them again replaces" in r.output
+
+
+def test_fixing_a_failed_mesh_and_rerunning_finishes_the_sweep(tmp_path, variant, cli, quick_scene):
+    import trimesh
+    objs = tmp_path / "objs"
+    objs.mkdir()
+    trimesh.creation.icosphere(subdivisions=2).export(objs / "ball.ply")
+    (objs / "junk.stl").write_bytes(b"solid x\n garbage garbage\n")
+    (objs / "objects.csv").write_text("file,material\nball.ply,resin\njunk.stl,glazed_ceramic\n")
+    out = tmp_path / "out"
+    cmd = ["sweep", "--scene", str(quick_scene), "--objects", str(objs), "--views", "front", "--doses", "0,30",
+           "--out", str(out)] + TINY
+    assert cli(cmd).exit_code == 1
+    ball = (out / "MuS-Polar3D_Mat" / "Ball_front_3.mat").read_bytes()
+    trimesh.creation.box().export(objs / "junk.stl")
+    r = cli(cmd)
+    assert r.exit_code == 0 and "4/4 samples" in r.output and "2 already done, 2 rendered" in r.output, r.output
+    assert (out / "MuS-Polar3D_Mat" / "Ball_front_3.mat").read_bytes() == ball
+    # a finished sample's input may not change
+    (objs / "ball.ply").write_bytes(b"")
+    trimesh.creation.icosphere(subdivisions=3).export(objs / "ball.ply")
+    r = cli(cmd)
+    assert r.exit_code == 2 and "holds a sweep with other inputs" in r.output and "ball.ply" in r.output, r.output
+
+
+def test_ctrl_c_is_exit_130_and_says_how_to_resume(tmp_path, monkeypatch, cli):
+    import simscatter.sweep.run as run_mod
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(run_mod, "run_plan", interrupted)
+    r = cli(SMALL + ["--out", str(tmp_path / "o")])
+    assert r.exit_code == 130, r.output
+    assert "interrupted" in r.output and "rerun the same command to resume" in r.output
+    assert "Aborted!" not in r.output
+
+
+def test_one_rule_for_k_in_sweeps_and_renders(quick_scene):
+    """k = dose / 10 ml wherever the dose is a multiple of 10 ml (the real dataset's names), in a
+    sweep whatever its --doses and in a single render; other doses get free indices above."""
+    from simscatter.writers.naming import K_RULE, dose_indices, sample_index
+    from simscatter.writers.sidecar import CONVENTIONS
+    ks = {tuple(d): [s.k for s in P.plan_sweep(str(quick_scene), P.parse_objects("sphere", "resin"), views=["front"],
+                                                 base_overrides={"medium.dose_levels_ml": d}, global_seed=1
+                                                 ).jobs[0].samples] for d in ([0, 30], [0, 20, 40, 60], [0, 5, 10])}
+    assert ks == {(0, 30): [0, 3], (0, 20, 40, 60): [0, 2, 4, 6], (0, 5, 10): [0, 2, 1]}
+    assert sample_index(30.0, [0, 10]) == 3 and sample_index(30.0, [0, 30]) == 3
+    levels = [0, 15, 30]
+    assert sample_index(15.0, levels) == dose_indices(levels)[1] == 4   # as a sweep over the levels names it
+    with pytest.raises(SpecError, match="pass --index K"):
+        sample_index(25.0, [0, 10])
+    assert sample_index(25.0, [0, 10], 7) == 7
+    assert CONVENTIONS["dose_index"] == K_RULE and "multiple of 10 ml" in K_RULE

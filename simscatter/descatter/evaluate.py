@@ -28,13 +28,13 @@ import scipy.io
 
 from .._atomic import atomic_write, staging_dir
 from ..config import SpecError
+from ..writers.naming import DOSE_STEP_ML  # k x 10 ml: the real dataset's names (a sample without a sidecar)
 from . import metrics as M
-from .methods import Method, MethodSkipped, check_output
+from .methods import Method, MethodFailed, MethodSkipped, check_output
 from ..writers.truth import TRUTH_DIR, TruthMaps, read_truth, truth_path
 
 MAT_DIR = "MuS-Polar3D_Mat"
 _NAME = re.compile(r"^(?P<object>[^_]+)_(?P<view>[^_]+)_(?P<k>\d+)$")
-DOSE_STEP_ML = 10.0  # the real dataset: k = i is i * 10 ml (used when a sample has no sidecar)
 _MAT_HEADER = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: simscatter"
 
 
@@ -145,6 +145,8 @@ def run(method: Method, images: np.ndarray, meta: dict, shape: tuple) -> Outcome
         return Outcome("skipped", str(exc))
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - a method may raise anything: report it, go on
         msg = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+        if isinstance(exc, MethodFailed):  # "<type>: <message>" from the method's own process
+            return Outcome("failed", msg)
         return Outcome("failed", f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__)
 
 
@@ -219,6 +221,8 @@ def evaluate(dataset_dir, methods: list[Method], predictors: list[Method], out_d
                 res.normal_rows.append(row)
         if enhance and enhance in outputs:
             write_enhanced(s.mat_path, outputs[enhance])
+            from ..sweep.layout import record_edit  # a sweep's journal and manifest follow the change
+            record_edit(Path(dataset_dir), s.name, [s.mat_path], f"evaluate --enhance {enhance}")
         if s.name in heat:
             heat_data[s.name] = (s, outputs, normals, gt_n)
     res.doses = sorted(doses)

@@ -14,7 +14,9 @@ import numpy as np
 
 from .. import __version__
 from .plan import SPLITS, Plan
+from .state import Journal, file_sha256
 from .._atomic import atomic_write
+from ..writers.naming import all_real
 
 MESH_DIR = "MuS-Polar3D_3D"
 SPLIT_FILE = "{}_list_withoutcleanwater.csv"
@@ -98,6 +100,23 @@ def write_manifest(out: Path, plan: Plan, records: dict[str, dict]) -> None:
     atomic_write(out / "timings.csv", _csv(times, ["name", "status", "seconds", "host"]))
 
 
+def update_manifest_row(out: Path, name: str, files: dict) -> None:
+    """Set one sample's digests in ``manifest.csv`` (after :func:`record_edit`)."""
+    path = out / "manifest.csv"
+    if not path.is_file():
+        return
+    rows = list(csv.reader(io.StringIO(path.read_text())))
+    if not rows:
+        return
+    head = rows[0]
+    i_mat, i_all = head.index("mat_sha256"), head.index("files_sha256")
+    for row in rows[1:]:
+        if row and row[0] == name:
+            row[i_mat] = next((d for p, d in files.items() if p.endswith(".mat")), "")
+            row[i_all] = sample_digest(files)
+    atomic_write(path, _csv(rows[1:], head))
+
+
 def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[str, int], command: str) -> None:
     d = plan.description
     n = len(plan.samples())
@@ -112,7 +131,9 @@ def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[s
              + (f", {len(failed)} failed (see `manifest.csv`)." if failed else "."), ""]
     if plan.mode == "sweep":
         lines += [f"Objects x views x doses: {len(plan.objects)} x {len(d['views'])} ({', '.join(d['views'])}) x "
-                  f"{len(d['doses_ml'])} doses {d['doses_ml']} ml (k = index, k = 0 clean water).", ""]
+                  f"{len(d['doses_ml'])} doses {d['doses_ml']} ml (k = dose / 10 ml as in the real dataset, k = 0 clean "
+                  "water" + ("" if all_real(d["doses_ml"]) else "; doses that are not multiples of 10 ml take the "
+                             "next free k above, and only their sidecar's dose_ml says their dose") + ").", ""]
     else:
         lines += [f"{d['count']} randomized samples, each with its clean reference (k = 0; the turbid one is "
                   f"k = 1), objects taken in turn. Drawn per sample from its own generator: the material "
@@ -159,3 +180,22 @@ def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[s
     if failed:
         lines += ["## Failed", ""] + [f"- {nm}: {err}" for nm, err in failed] + [""]
     atomic_write(out / "README.md", "\n".join(lines).encode())
+
+
+def record_edit(out: Path, name: str, paths, why: str) -> bool:
+    """After simscatter itself rewrote some of a finished sample's files (``evaluate --enhance``):
+    a new journal record with their digests, and the manifest's row to match, so a rerun of the
+    sweep keeps the sample instead of taking the change for damage. Returns False where ``out`` is
+    no sweep or holds no finished record of ``name`` (nothing to update)."""
+    journal = Journal(out)
+    rec = journal.read().get(name) if journal.path.exists() else None
+    if not rec or rec.get("status") != "ok" or not rec.get("files"):
+        return False
+    files = dict(rec["files"])
+    for p in paths:
+        rel = Path(p).resolve().relative_to(Path(out).resolve()).as_posix()
+        if rel in files:
+            files[rel] = file_sha256(Path(p))
+    journal.append(dict(rec, files=files, edited=why))
+    update_manifest_row(out, name, files)
+    return True

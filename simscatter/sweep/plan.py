@@ -29,9 +29,10 @@ import numpy as np
 
 from .. import __version__
 from ..capture import object_name
-from ..config import SceneSpec, SpecError, load_scene, read_scene_dict
+from ..config import SceneSpec, SpecError, load_scene, read_scene_dict, scene_file
 from ..materials import load_material, materials_dir
 from ..shapes import BUILTIN_SHAPES, VIEWS
+from ..writers.naming import dose_indices
 
 SEED_DERIVATION = ("numpy SeedSequence([global_seed, sha256(object)[0:4] as uint32 LE, sha256(object)[4:8], "
                    "view index in (front, back, left, right, top), k]).generate_state(1)[0] & 0x7fffffff")
@@ -174,6 +175,14 @@ def _mesh_files(p: Path) -> list[Path]:
     return files
 
 
+def _object_files(o: "ObjectEntry") -> list[Path]:
+    """The input files of one object: its mesh (OBJ: with its .mtl and maps) and its material file."""
+    files = _mesh_files(Path(o.shape)) if o.shape not in BUILTIN_SHAPES else []
+    m = Path(o.material)
+    files.append(m if m.suffix == ".toml" else materials_dir() / f"{o.material}.toml")
+    return files
+
+
 def plan_inputs(scene_path: str, spec: SceneSpec, objects: list["ObjectEntry"]) -> dict[str, str]:
     """{file: sha256 of its contents} of every input file that shapes a sample: the scene and its
     ``base`` chain, the meshes (OBJ: with their .mtl and maps), the material files, the stock and
@@ -185,10 +194,7 @@ def plan_inputs(scene_path: str, spec: SceneSpec, objects: list["ObjectEntry"]) 
     files = []
     read_scene_dict(scene_path, files=files)
     for o in objects:
-        if o.shape not in BUILTIN_SHAPES:
-            files += _mesh_files(Path(o.shape))
-        m = Path(o.material)
-        files.append(m if m.suffix == ".toml" else materials_dir() / f"{o.material}.toml")
+        files += _object_files(o)
     base = Path(spec.source).parent if spec.source else Path.cwd()
     if spec.medium.stock.endswith(".toml"):
         files.append(base / spec.medium.stock)
@@ -268,6 +274,25 @@ class Plan:
                            "seed": self.global_seed, "inputs": self.inputs}, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()
 
+    def job_fingerprints(self) -> dict[str, str]:
+        """{job key: sha256 of the job and of the input files it reads} (the scene chain, stock, curve
+        and response files, and its own object's mesh and material, not the other objects'): a
+        finished sample may be kept by a rerun whose plan differs only in other jobs."""
+        own = {o.name: {str(Path(f).resolve()) for f in _object_files(o)} for o in self.objects}
+        others = set().union(*own.values()) if own else set()
+        out = {}
+        for j in self.jobs:
+            base = json.loads(j.extra).get("base_object", j.object)
+            files = {f: d for f, d in self.inputs.items() if f not in others or f in own.get(base, ())}
+            blob = json.dumps({"mode": self.mode, "job": j.to_dict(), "seed": self.global_seed, "inputs": files},
+                              sort_keys=True, default=str)
+            out[j.key] = hashlib.sha256(blob.encode()).hexdigest()
+        return out
+
+    def job_of(self) -> dict[str, str]:
+        """{sample name: its job's key}."""
+        return {s.name: j.key for j in self.jobs for s in j.samples}
+
 
 def _doses_ok(doses: list[float], spec: SceneSpec, what: str = "doses") -> None:
     if len(doses) < 2 or doses[0] != 0 or any(b <= a for a, b in zip(doses, doses[1:])):
@@ -302,7 +327,7 @@ def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str],
                                           "object.texture_seed": int(rng_for(global_seed, "texture", obj.name).integers(0, 2**31 - 1))})
             samples = tuple(SampleJob(f"{obj.name}_{view}_{k}", k, float(d),
                                       derive_seed(global_seed, obj.name, view, 0 if correlated else k))
-                            for k, d in enumerate(doses))
+                            for k, d in zip(dose_indices(doses), doses))
             extra = {"mode": "sweep", "global_seed": global_seed, "seed_derivation": SEED_DERIVATION,
                      "correlated_sampling": correlated,
                      "correlated_sampling_note": (
@@ -311,7 +336,7 @@ def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str],
                          "noise is seeded per dose" if correlated else
                          "each dose renders with its own derived seed (independent noise per dose)"),
                      "clean_and_ground_truth": "rendered once per object-view and reused for every dose"}
-            jobs.append(Job(f"{obj.name}_{view}", obj.name, view, str(Path(scene_path).resolve()),
+            jobs.append(Job(f"{obj.name}_{view}", obj.name, view, str(scene_file(scene_path)),
                             tuple(sorted(ovr.items())), obj.material, (), samples,
                             json.dumps(extra, sort_keys=True), truth, exr, separate, doses_per_pass))
     splits = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
@@ -438,7 +463,7 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
                  "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()} | {("ntu" if ntu_range else "dose_ml"): [lo, hi]},
                  "correlated_sampling": True,
                  "clean_and_ground_truth": "the k = 0 capture, rendered once with the same seed and reused"}
-        jobs.append(Job(f"{name}_{view}", name, view, str(Path(scene_path).resolve()),
+        jobs.append(Job(f"{name}_{view}", name, view, str(scene_file(scene_path)),
                         tuple(sorted(ovr_all.items())), obj.material, tuple(sorted(params.items())),
                         samples, json.dumps(extra, sort_keys=True), truth, doses_per_pass=0 if n_dose > 1 else 1))
         splits_of[name] = base_split[obj.name]
