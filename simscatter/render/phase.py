@@ -126,7 +126,12 @@ def _classes(variant: str):
 
     def flat(a):
         a = np.ascontiguousarray(a, dtype=np.float32).ravel()
-        return mi.Float(a) if jit else a  # scalar variant: one lane per call, plain indexing
+        if not jit:
+            return a  # scalar variant: one lane per call, plain indexing
+        # copied into Dr.Jit's own (aligned) memory: on LLVM mi.Float(ndarray) maps numpy's buffer,
+        # and whether Dr.Jit emits packet gathers depends on its address, so every new scene traced
+        # a different kernel (a recompile per capture)
+        return mi.Float(a.tolist())
 
     def gather(dtype, source, index, active):
         if jit:
