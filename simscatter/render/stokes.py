@@ -14,10 +14,70 @@ import numpy as np
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
+#: the most Monte Carlo samples (pixels x spp) one ``mi.render`` launch may take: Mitsuba's limit for
+#: its JIT variants (2^32 - 1, 32-bit indices). Past it Mitsuba splits the launch itself, and its
+#: multi-pass path's peak memory grows with the sample count instead of falling (Mitsuba issues
+#: #1353, #1576: out of GPU memory just past 2^32 samples), so :func:`render_stokes` splits first
+MAX_SAMPLES_PER_LAUNCH = 2**32 - 1
+
+
+def pass_plan(spp: int, pixels: int, limit: int = MAX_SAMPLES_PER_LAUNCH, keeps=lambda k: True) -> list[int]:
+    """Samples per pixel of each launch of a ``spp`` render of ``pixels`` pixels: one launch when
+    pixels x spp <= ``limit``; else the fewest near-equal passes under it when the sampler keeps
+    their counts (``keeps(k)``: a stratified sampler rounds to a square), else the fewest equal
+    passes whose count it keeps (up to 4x as many), else the near-equal ones (rounded by it)."""
+    per = limit // max(pixels, 1)
+    if per < 1:
+        raise ValueError(f"{pixels} pixels exceed {limit} samples per launch even at 1 spp")
+    n_min = -(-spp // per)
+    if n_min <= 1:
+        return [spp]
+    base, extra = divmod(spp, n_min)
+    near = [base + 1] * extra + [base] * (n_min - extra)
+    if all(keeps(k) for k in set(near)):
+        return near
+    for n in range(n_min + 1, min(4 * n_min, spp) + 1):
+        if spp % n == 0 and keeps(spp // n):
+            return [spp // n] * n
+    return near
+
+
+def pass_seed(seed: int, k: int) -> int:
+    """The render seed of pass ``k`` of a split render (a 32-bit hash of (seed, k): distinct passes,
+    no overlap with the seeds of neighbouring captures)."""
+    return int(np.random.SeedSequence([seed, k]).generate_state(1, np.uint32)[0])
+
+
 def render_stokes(scene, seed: int, spp: int | None = None) -> np.ndarray:
-    """Render and return (H, W, 4) float64 grayscale S0, S1, S2, S3 (radiance units)."""
+    """Render and return (H, W, 4) float64 grayscale S0, S1, S2, S3 (radiance units).
+
+    One launch when pixels x spp <= :data:`MAX_SAMPLES_PER_LAUNCH`; else passes of
+    :func:`pass_plan`, each its own launch with seed :func:`pass_seed`, averaged by their sample
+    counts (the scene's sampler keeps its sample count)."""
     import mitsuba as mi
-    img = np.array(mi.render(scene, seed=seed, spp=spp or 0), dtype=np.float64)
+    sampler = scene.sensors()[0].sampler()
+    requested, spp = spp, spp or sampler.sample_count()
+    size = scene.sensors()[0].film().crop_size()
+    pixels = int(size[0]) * int(size[1])
+
+    def keeps(k: int) -> bool:
+        sampler.set_sample_count(k)
+        return sampler.sample_count() == k
+
+    plan = pass_plan(spp, pixels, MAX_SAMPLES_PER_LAUNCH, keeps)
+    if len(plan) == 1:
+        return _stokes(np.array(mi.render(scene, seed=seed, spp=requested or 0), dtype=np.float64))
+    total, weight = 0.0, 0
+    for k, n in enumerate(plan):
+        img = np.array(mi.render(scene, seed=pass_seed(seed, k), spp=n), dtype=np.float64)
+        used = sampler.sample_count()            # what the pass took (a stratified sampler rounds)
+        total, weight = total + used * _stokes(img), weight + used
+    sampler.set_sample_count(spp)
+    return total / weight
+
+
+def _stokes(img: np.ndarray) -> np.ndarray:
+    """S0..S3 grayscale of a film from one of the two Stokes integrators; no NaN or Inf."""
     if img.ndim == 3 and img.shape[2] == 7:      # simscatter_sensor: RGB + S0..S3 grayscale
         s = img[..., 3:7]
     elif img.ndim == 3 and img.shape[2] == 15:   # stokes: RGB + S0..S3 each as RGB
