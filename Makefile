@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench clean
+.PHONY: install demo test test-fast bench gpu-check clean
 
 install: $(STAMP)
 
@@ -31,6 +31,13 @@ bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench --sweep
 	$(BIN)/python -m simscatter.bench --integrator --width 128 --height 107 --spp 64 --seeds 8
 	$(BIN)/python -m simscatter.bench --denoise --width 128 --height 107 --spp 64 --record
+
+# One prepared check of the chosen variant (CUDA on a GPU, else LLVM; SIMSCATTER_VARIANT overrides): the
+# integrator's tests, region means against stored LLVM values, no recompile on a second capture, the
+# integrator benchmark at 30 ml, one full-size capture timed; JSON + Markdown in out/gpu-check/. <= 8 min on
+# a GPU; on 2 CPU cores ~30 min (`python -m simscatter.gpu_check --quick`: ~75 s)
+gpu-check: $(STAMP)
+	$(BIN)/python -m simscatter.gpu_check
 
 clean:
 	rm -rf $(VENV) demo-out build *.egg-info
