@@ -175,7 +175,10 @@ def build_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficie
     d[OBJECT_ID] = _mitsuba_mesh(object_world, bsdf_dict(material, spec.tank.water_ior), vertex_rgb, object_emitter)
     if extra:
         d.update(extra)
-    return mi.load_dict(d)
+    # one thread: Mitsuba's parallel loading registers the shapes in a varying order, and their
+    # registry ids reach simscatter_tank's kernel as literals (render/tank.py), so a capture could
+    # trace every kernel anew
+    return mi.load_dict(d, parallel=False)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -246,4 +249,4 @@ def load(d: dict):
     """Load a scene dict built here (plugins registered first)."""
     import mitsuba as mi
     register_plugins()
-    return mi.load_dict(d)
+    return mi.load_dict(d, parallel=False)   # a fixed registration order (build_scene)
