@@ -273,7 +273,7 @@ def markdown(r: dict) -> str:
                f"({k['kernels_second']} launched) | {k['kernels']['seconds']:.0f} | {kc(k['kernels'])} |")
     for label, x in b["runs"].items():
         out.append(f"| integrator bench {b['dose_ml']:g} ml, {b['width_px']}x{b['height_px']}, {b['spp']} spp: {label} | "
-                   f"{x['s']:.2f} s per render, {x['m_samples_per_s']:.2f} M samples/s, efficiency vs volpath "
+                   f"{x['s']:.2f} s per render ({x['cpu_s']:.2f} CPU s), {x['m_samples_per_s']:.2f} M samples/s, efficiency vs volpath "
                    f"{x['efficiency_object']:.2f}x object / {x['efficiency_backdrop']:.2f}x backdrop | | |")
     out.append(f"| (integrator bench, all renders) | | {b['kernels']['seconds']:.0f} | {kc(b['kernels'])} |")
     split = ", ".join(f"{s} {v:.1f}" for s, v in c["stages_s"].items())
