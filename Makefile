@@ -35,7 +35,7 @@ bench: $(STAMP)
 # One prepared check of the chosen variant (CUDA on a GPU, else LLVM; SIMSCATTER_VARIANT overrides): the
 # integrator's tests, region means against stored LLVM values, no recompile on a second capture, the
 # integrator benchmark at 30 ml, one full-size capture timed; JSON + Markdown in out/gpu-check/. <= 8 min on
-# a GPU; 27 min on 2 shared CPU cores (`python -m simscatter.gpu_check --quick`: ~1 min)
+# a GPU; 17-27 min on 2 shared CPU cores (`python -m simscatter.gpu_check --quick`: ~1 min)
 gpu-check: $(STAMP)
 	$(BIN)/python -m simscatter.gpu_check
 
