@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench clean
+.PHONY: install demo test test-fast bench gpu-check clean
 
 install: $(STAMP)
 
@@ -32,6 +32,13 @@ bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench --integrator --width 128 --height 107 --spp 64 --seeds 8
 	$(BIN)/python -m simscatter.bench --series --width 128 --height 107 --spp 64 --seeds 4 --strip-rows 16
 	$(BIN)/python -m simscatter.bench --denoise --width 128 --height 107 --spp 64 --record
+
+# One prepared check of the chosen variant (CUDA on a GPU, else LLVM; SIMSCATTER_VARIANT overrides): the
+# integrator's tests, region means against stored LLVM values, no recompile on a second capture, the
+# integrator benchmark at 30 ml, one full-size capture timed; JSON + Markdown in out/gpu-check/. <= 8 min on
+# a GPU; 17-27 min on 2 shared CPU cores (`python -m simscatter.gpu_check --quick`: ~1 min)
+gpu-check: $(STAMP)
+	$(BIN)/python -m simscatter.gpu_check
 
 clean:
 	rm -rf $(VENV) demo-out build *.egg-info

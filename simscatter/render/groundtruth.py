@@ -138,7 +138,9 @@ def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> Gro
                 for a, v in zip(out, vals):
                     a[i] = v
             return out
-        pos = mi.Point2f(mi.Float(px / W), mi.Float(py / H))
+        # copied into Dr.Jit's memory: mi.Float(ndarray) maps numpy's buffer, and the kernels' packet
+        # loads depend on its alignment, so each capture would trace the rays with new kernels
+        pos = mi.Point2f(mi.Float((px / W).tolist()), mi.Float((py / H).tolist()))
         ray, _ = sensor.sample_ray(dr.zeros(mi.Float, n), mi.Float(0.5), pos, mi.Point2f(0.5, 0.5))
         hit, normal, depth, (we, wd, wl), (hp, hf, hb) = _follow(scene, mi.Ray3f(ray), ptrs, iors, origin, forward)
 
