@@ -57,6 +57,19 @@ paths by 0.95^-n (depth-60 paths of weight ~600 in clean water, docs/experiments
 -1 = unlimited. Random numbers inside the loop come from a per-path PCG32 seeded by the scene's
 sampler (whose pixel, lens and wavelength samples keep their stratification). Only JIT polarized
 spectral variants (one Dr.Jit symbolic loop, traced into the same kernel in LLVM and CUDA).
+
+**A dose series in one pass** (``dose_count`` > 0, rendered through ``simscatter_sensor``'s
+``sample_doses``): the water's sigma_t and albedo per dose come as device arrays, each path draws a
+hero dose (stratified) and samples its free flights with that dose's sigma_t at the hero
+wavelength, and the free-flight factors leave T and r_u: the loop carries the scattering count n
+and the water length L, and every contribution is weighted per dose by :func:`dose_mix`, the
+balance heuristic over (wavelength, dose) techniques in log space (docs/dose-series.md).
+
+Parameters: ``max_depth`` (-1), ``rr_depth`` (5), ``rr_cap_depth`` (:data:`RR_CAP_DEPTH`),
+``water_ior`` / ``glass_ior`` / ``air_ior``, the switches ``wall_nee`` and ``spectral_mis`` (both
+on: the integrator; off: the benchmark's ablations), and for a dose series ``dose_count``,
+``dose_wavelength_min_nm``, ``dose_wavelength_step_nm``, ``dose_wavelength_count``,
+``dose_sigma_t_per_m`` and ``dose_albedo`` (dose-major, comma-separated: :func:`dose_props`).
 """
 from __future__ import annotations
 
