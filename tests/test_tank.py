@@ -159,16 +159,16 @@ def test_fresnel_chain_matches_mitsuba_dielectrics(quick_tank, mi_dr):
     for P, Y, n in cases:
         P, Y, n = mi.Point3f(*P), mi.Point3f(*Y), mi.Vector3f(*map(float, n))
         geo = integ.conn.wall_geometry(P, Y, n, hi, ho)
-        if not bool(geo["ok"][0]):
+        if not bool(geo.ok[0]):
             continue
         checked += 1
         chain = integ.conn.chain(geo, n, wl)
-        sin_g = float(geo["s"][0]) / N_G
-        d_g = mi.Vector3f(sin_g * geo["u"] + float(np.sqrt(1 - sin_g ** 2)) * n)
-        M1, d1 = _dielectric_chain(mi, dr, shapes["water"], geo["q1"], n, geo["d_w"], wl)
-        M2, d2 = _dielectric_chain(mi, dr, shapes["glass"], geo["q2"], n, d_g, wl)
+        sin_g = float(geo.s[0]) / N_G
+        d_g = mi.Vector3f(sin_g * geo.u + float(np.sqrt(1 - sin_g ** 2)) * n)
+        M1, d1 = _dielectric_chain(mi, dr, shapes["water"], geo.q1, n, geo.d_w, wl)
+        M2, d2 = _dielectric_chain(mi, dr, shapes["glass"], geo.q2, n, d_g, wl)
         ref = tk._matvec(M1, tk._col0(M2))
-        assert float(dr.norm(d1 - d_g)[0]) < 1e-5 and float(dr.norm(d2 - geo["d_a"])[0]) < 1e-5
+        assert float(dr.norm(d1 - d_g)[0]) < 1e-5 and float(dr.norm(d2 - geo.d_a)[0]) < 1e-5
         for k in range(4):
             assert np.allclose(np.array(chain[k])[:, 0], np.array(ref[k])[:, 0], atol=2e-5), k
         assert float(np.array(chain[0])[0, 0]) > 1.0          # (n_w / n_a)^2 radiance gain

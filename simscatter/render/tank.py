@@ -74,6 +74,7 @@ on: the integrator; off: the benchmark's ablations), and for a dose series ``dos
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 from ..geometry import AIR_IOR, CEILING_ID, GLASS_ID, WATER_ID
 
@@ -87,6 +88,43 @@ NEWTON_STEPS = 4
 #: throughput has not fallen; beyond, the survival probability is capped at 0.95 so that light
 #: trapped without absorption (in the glass walls) still ends
 RR_CAP_DEPTH = 256
+#: every wall that can carry a connection keeps at least this share of the largest one-step
+#: estimate in the wall choice (unbiased for any positive floor: it only bounds the variance)
+WALL_FLOOR = 0.02
+#: cosine above which an interface's normal is the chain's first one (the same planar wall)
+SAME_WALL_COS = 0.999
+#: offset [m] of the air-side shadow ray's origin off the outer wall face
+WALL_EXIT_OFFSET_M = 1e-5
+#: a sampler's [0, 1) sample to a 32-bit seed word
+UINT32_SCALE = 4294967295.0
+
+
+class WallGeometry(NamedTuple):
+    """The refracted connection through one wall (:meth:`WallConnection.wall_geometry`)."""
+    ok: object       # a connection exists (and converged, when checked)
+    jac: object      # d omega_P / dA_perp
+    s: object        # the Snell invariant
+    u: object        # in-plane unit direction from P towards Y
+    cos_w: object    # cosines in water, glass, air
+    cos_g: object
+    cos_a: object
+    h_w: object      # P's distance to the inner face [m]
+    q1: object       # the inner-face point
+    q2: object       # the outer-face point
+    d_w: object      # direction in water (from P)
+    d_a: object      # direction in air (towards Y)
+
+
+class Connection(NamedTuple):
+    """A sampled connection from a vertex to a panel point (:meth:`WallConnection.connect`,
+    :meth:`WallConnection.connect_air`)."""
+    d_out: object    # direction leaving the vertex
+    d_arrive: object  # direction arriving at the panel point
+    pdf: object      # solid-angle density at the vertex / p_A, exact (0: none)
+    pdf_mis: object  # the same as the MIS weights see it (one-step estimate)
+    water_m: object  # water path length [m]
+    chain: object    # the interfaces' Stokes vector (unpolarized light in)
+    visible: object
 
 
 def rr_survival(dr, thr, depth, cap_depth: int = RR_CAP_DEPTH):
@@ -219,14 +257,14 @@ def _class(variant: str):
         @staticmethod
         def g(geo, n_Y):
             """d omega / dA_Y of a connection: the layers' jacobian times cos(theta_Y) / cos(theta_a)."""
-            return geo["jac"] * (-dr.dot(geo["d_a"], n_Y)) / geo["cos_a"]
+            return geo.jac * (-dr.dot(geo.d_a, n_Y)) / geo.cos_a
 
         def g_estimate(self, P, Y, n_Y, n, hi, ho):
             """d omega / dA_Y through wall n from a one-step solve (0 where it finds no path). The
             wall choice and both MIS weights use this one function of (P, wall, Y)."""
             geo = self.wall_geometry(P, Y, n, hi, ho, steps=1, check=False)
             g = self.g(geo, n_Y)
-            return dr.select(geo["ok"] & (g > 0), g, 0.0)
+            return dr.select(geo.ok & (g > 0), g, 0.0)
 
         def wall_probs(self, P, Y, n_Y, hi, ho):
             """Probabilities of the walls a connection P -> Y is tried through, and their one-step
@@ -237,7 +275,7 @@ def _class(variant: str):
             est = [self.g_estimate(P, Y, n_Y, _axis_vec(mi, axis, sign), hi, ho) for axis, sign in WALLS]
             cand = [sign * Y[axis] > ho[axis] for axis, sign in WALLS]
             g_max = dr.maximum(dr.maximum(dr.maximum(est[0], est[1]), dr.maximum(est[2], est[3])), est[4])
-            floor = dr.maximum(0.02 * g_max, 1e-6)
+            floor = dr.maximum(WALL_FLOOR * g_max, 1e-6)
             w = [e + dr.select(c, floor, 0.0) for e, c in zip(est, cand)]
             total = w[0] + w[1] + w[2] + w[3] + w[4]
             return [x / dr.maximum(total, 1e-30) for x in w], est
@@ -252,8 +290,8 @@ def _class(variant: str):
 
         def wall_geometry(self, P, Y, n, hi, ho, steps=NEWTON_STEPS, check=True):
             """The refracted connection P -> Y through the wall with outward normal n (one of
-            +-x, +y, +-z per lane): dict of validity, d omega / dA_perp (module docstring), the
-            directions in water, glass and air, the inner-face point and the cosines."""
+            +-x, +y, +-z per lane): a :class:`WallGeometry` (validity, d omega / dA_perp (module
+            docstring), the directions in water, glass and air, the face points and the cosines)."""
             hi_v, ho_v = mi.Vector3f(*hi), mi.Vector3f(*ho)
             an = dr.abs(n)
             h_w = dr.dot(an, hi_v) - dr.dot(n, P)
@@ -278,9 +316,8 @@ def _class(variant: str):
             inside = dr.abs(q1 - dr.dot(q1, n) * n)   # in-plane coordinates of the inner-face point
             ok &= (inside.x <= hi[0]) & (inside.y <= hi[1]) & (inside.z <= hi[2])
             q2 = q1 + h_g * n + (h_g * sin_g / cos_g) * u
-            return {"ok": ok, "jac": jac, "s": s, "u": u, "cos_w": cos_w, "cos_g": cos_g, "cos_a": cos_a,
-                    "h_w": h_w, "q1": q1, "q2": q2,
-                    "d_w": (s / self.n_w) * u + cos_w * n, "d_a": (s / self.n_a) * u + cos_a * n}
+            return WallGeometry(ok, jac, s, u, cos_w, cos_g, cos_a, h_w, q1, q2,
+                                (s / self.n_w) * u + cos_w * n, (s / self.n_a) * u + cos_a * n)
 
         def chain(self, geo, n, wavelengths):
             """The two interfaces' transmitted lobes applied to unpolarized light, as Stokes vector
@@ -290,19 +327,18 @@ def _class(variant: str):
             uses them) multiply in one basis; the radiance's (n_w / n_a)^2 factor is the one the
             dielectric BSDF applies on the two transmissions. One rotation to the world basis."""
             one = mi.UnpolarizedSpectrum(1.0)
-            T1 = mi.mueller.specular_transmission(one * geo["cos_g"], one * (self.n_w / self.n_g))
-            T2 = mi.mueller.specular_transmission(one * geo["cos_a"], one * (self.n_g / self.n_a))
+            T1 = mi.mueller.specular_transmission(one * geo.cos_g, one * (self.n_w / self.n_g))
+            T2 = mi.mueller.specular_transmission(one * geo.cos_a, one * (self.n_g / self.n_a))
             v = _matvec(T1, _col0(T2))
             k = (self.n_w / self.n_a) ** 2
-            fwd = -geo["d_w"]
+            fwd = -geo.d_w
             s_axis = dr.normalize(dr.cross(n, fwd))
             s_axis = dr.select(dr.norm(dr.cross(n, fwd)) > 1e-7, s_axis, mi.mueller.stokes_basis(fwd))
             R = mi.mueller.rotate_stokes_basis(fwd, s_axis, mi.mueller.stokes_basis(fwd))
             return [(R[i, 0] * v[0] + R[i, 1] * v[1]) * k for i in range(4)]
 
         def connect(self, scene, tank, P, spawn_p, Y, n_Y, wavelengths, hi, ho, u_wall, active):
-            """The refracted connection from P (in water) to Y: (direction at P, direction at Y,
-            solid-angle pdf / p_A, water path length, chain Stokes vector, visible)."""
+            """The refracted connection from P (in water) to Y through one wall: a :class:`Connection`."""
             probs, est = self.wall_probs(P, Y, n_Y, hi, ho)
             n, p_w, g_est, acc = mi.Vector3f(_axis_vec(mi, *WALLS[0])), probs[0], est[0], probs[0]
             for (axis, sign), pk, ek in zip(WALLS[1:], probs[1:], est[1:]):
@@ -313,17 +349,33 @@ def _class(variant: str):
                 acc = acc + pk
             geo = self.wall_geometry(P, Y, n, hi, ho)
             g = self.g(geo, n_Y)
-            active = active & geo["ok"] & (g > 0) & (p_w > 0)
+            active = active & geo.ok & (g > 0) & (p_w > 0)
             # occlusion: P -> Q1 in water (the object), Q2 -> Y in air (the backdrop): the first
             # shapes met must be the water's boundary and the panel (no epsilon on the distance)
-            d_w = geo["d_w"]
+            d_w = geo.d_w
             hit1 = scene.ray_intersect_preliminary(mi.Ray3f(spawn_p(d_w), d_w), active)
             vis = active & hit1.is_valid() & (hit1.shape == mi.ShapePtr(tank["water"]))
-            hit2 = scene.ray_intersect_preliminary(mi.Ray3f(geo["q2"] + n * 1e-5, geo["d_a"]), vis)
+            hit2 = scene.ray_intersect_preliminary(mi.Ray3f(geo.q2 + n * WALL_EXIT_OFFSET_M, geo.d_a), vis)
             vis &= hit2.is_valid() & (hit2.shape == mi.ShapePtr(tank["ceiling"]))
             chain = self.chain(geo, n, wavelengths)
             pdf = dr.select(active, p_w / g, 0.0)
-            return d_w, geo["d_a"], pdf, self.mis_pdf(g_est), geo["h_w"] / geo["cos_w"], chain, vis
+            return Connection(d_w, geo.d_a, pdf, self.mis_pdf(g_est), geo.h_w / geo.cos_w, chain, vis)
+
+        @staticmethod
+        def connect_air(scene, ceiling, si, P, Y, n_Y, active):
+            """From a vertex in air (the backdrop) to Y: a straight shadow ray whose first hit must
+            be the panel, as a :class:`Connection` (no water, an unpolarized chain, the exact
+            density for both weights)."""
+            to_y = Y - P
+            dist = dr.norm(to_y)
+            d = to_y / dist
+            cos_y = -dr.dot(d, n_Y)
+            active = active & (cos_y > 0)
+            hit = scene.ray_intersect_preliminary(si.spawn_ray(d), active)
+            vis = active & hit.is_valid() & (hit.shape == mi.ShapePtr(ceiling))
+            pdf = dr.square(dist) * dr.rcp(dr.maximum(cos_y, 1e-12))
+            one, zero = mi.Float(1.0), mi.Float(0.0)
+            return Connection(d, d, pdf, pdf, zero, [one, zero, zero, zero], vis)
 
     class TankIntegrator(mi.SamplingIntegrator):
         def __init__(self, props):
@@ -442,8 +494,8 @@ def _class(variant: str):
             # low-discrepancy samplers keep their dimension counter outside the symbolic loop, so
             # inside it every bounce would reuse the first bounce's strata (correlated, biased).
             # The sensor's pixel, lens and wavelength samples keep the sampler's stratification.
-            seed_hi = mi.UInt64(mi.UInt32(sampler.next_1d() * 4294967295.0))
-            seed_lo = mi.UInt64(mi.UInt32(sampler.next_1d() * 4294967295.0))
+            seed_hi = mi.UInt64(mi.UInt32(sampler.next_1d() * UINT32_SCALE))
+            seed_lo = mi.UInt64(mi.UInt32(sampler.next_1d() * UINT32_SCALE))
             rng = mi.PCG32(dr.width(ray.o.x), (seed_hi << 32) | seed_lo, dr.arange(mi.UInt64, dr.width(ray.o.x)))
             if dr.hint(multi, mode="scalar"):
                 # the hero dose, stratified over the pixel's samples as the hero wavelength is; free
@@ -556,24 +608,16 @@ def _class(variant: str):
                     if nee:   # symbolic: packets with no vertex skip the connection
                         ps = ceiling.sample_position(ray.time, u_y, nee)
 
-                        nee_w = nee & in_water
-                        d_w, d_aw, pdf_w, mis_w, dist_w, chain_w, vis_w = conn.connect(
-                            scene, tank, P, spawn_p, ps.p, ps.n, wl, hi, ho, u_wall, nee_w)
-                        # vertices in air (the backdrop): a straight shadow ray; its first hit must be the panel
-                        to_y = ps.p - P
-                        dist_a = dr.norm(to_y)
-                        d_a = to_y / dist_a
-                        cos_ya = -dr.dot(d_a, ps.n)
-                        nee_a = nee & ~in_water & (cos_ya > 0)
-                        hit_a = scene.ray_intersect_preliminary(si.spawn_ray(d_a), nee_a)
-                        vis_a = nee_a & hit_a.is_valid() & (hit_a.shape == mi.ShapePtr(ceiling))
-                        wo = dr.select(in_water, d_w, d_a)
-                        d_arrive = dr.select(in_water, d_aw, d_a)
-                        pdf_direct = dr.square(dist_a) * dr.rcp(dr.maximum(cos_ya, 1e-12))
-                        pdf_c = dr.select(in_water, pdf_w, pdf_direct) * p_area
-                        pdf_m = dr.select(in_water, mis_w, pdf_direct) * p_area      # for the MIS weight
-                        vis = dr.select(in_water, vis_w, vis_a)
-                        chain = [dr.select(in_water, chain_w[i], 1.0 if i == 0 else 0.0) for i in range(4)]
+                        # vertices in water: through a wall; in air (the backdrop): a straight shadow ray
+                        cw = conn.connect(scene, tank, P, spawn_p, ps.p, ps.n, wl, hi, ho, u_wall, nee & in_water)
+                        ca = conn.connect_air(scene, ceiling, si, P, ps.p, ps.n, nee & ~in_water)
+                        wo = dr.select(in_water, cw.d_out, ca.d_out)
+                        d_arrive = dr.select(in_water, cw.d_arrive, ca.d_arrive)
+                        pdf_c = dr.select(in_water, cw.pdf, ca.pdf) * p_area
+                        pdf_m = dr.select(in_water, cw.pdf_mis, ca.pdf_mis) * p_area      # for the MIS weight
+                        vis = dr.select(in_water, cw.visible, ca.visible)
+                        chain = [dr.select(in_water, cw.chain[i], ca.chain[i]) for i in range(4)]
+                        dist_w = cw.water_m
                         tr_c = dr.select(in_water, dr.exp(-sig_t * dist_w), 1.0)
                         # the light leaving Y along -d_arrive
                         si_y = mi.SurfaceInteraction3f(ps, wl)
@@ -630,7 +674,7 @@ def _class(variant: str):
                 first = chain_n == 0
                 step_ok = transmit & out_w & vert_water & dr.select(
                     first, si.shape == mi.ShapePtr(water),
-                    (si.shape == mi.ShapePtr(glass)) & (dr.dot(si.n, chain_normal) > 0.999))
+                    (si.shape == mi.ShapePtr(glass)) & (dr.dot(si.n, chain_normal) > SAME_WALL_COS))
                 chain_ok = dr.select(delta, chain_ok & step_ok, chain_ok)
                 chain_normal = dr.select(delta & first, si.n, chain_normal)
                 chain_n = dr.select(delta, chain_n + 1, chain_n)
