@@ -243,13 +243,19 @@ def test_second_run_on_the_same_folder_is_refused(tmp_path, variant, run_sweep):
     assert not (out / "MuS-Polar3D_Mat").exists()
 
 
-def test_broken_mesh_fails_its_samples_the_rest_go_on(tmp_path, variant, quick_scene, cli):
+def _ball_and_junk(tmp_path):
+    """An objects folder with a good mesh (ball.ply) and an unreadable one (junk.stl)."""
     import trimesh
     objs = tmp_path / "objs"
     objs.mkdir()
     trimesh.creation.icosphere(subdivisions=2).export(objs / "ball.ply")
     (objs / "junk.stl").write_bytes(b"solid x\n garbage garbage\n")
     (objs / "objects.csv").write_text("file,material\nball.ply,resin\njunk.stl,glazed_ceramic\n")
+    return objs
+
+
+def test_broken_mesh_fails_its_samples_the_rest_go_on(tmp_path, variant, quick_scene, cli):
+    objs = _ball_and_junk(tmp_path)
     out = tmp_path / "out"
     r = cli(["sweep", "--scene", str(quick_scene), "--objects", str(objs), "--views", "front",
              "--doses", "0,30", "--out", str(out)] + TINY)
@@ -488,11 +494,7 @@ def test_enhance_is_no_damage_to_a_rerun(small, tmp_path, cli):
 
 def test_fixing_a_failed_mesh_and_rerunning_finishes_the_sweep(tmp_path, variant, cli, quick_scene):
     import trimesh
-    objs = tmp_path / "objs"
-    objs.mkdir()
-    trimesh.creation.icosphere(subdivisions=2).export(objs / "ball.ply")
-    (objs / "junk.stl").write_bytes(b"solid x\n garbage garbage\n")
-    (objs / "objects.csv").write_text("file,material\nball.ply,resin\njunk.stl,glazed_ceramic\n")
+    objs = _ball_and_junk(tmp_path)
     out = tmp_path / "out"
     cmd = ["sweep", "--scene", str(quick_scene), "--objects", str(objs), "--views", "front", "--doses", "0,30",
            "--out", str(out)] + TINY
