@@ -186,18 +186,19 @@ def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
         extra = {"sensor": _strip_sensor(shot, rows)}
         top = (mask.shape[0] - rows) // 2
         mask = mask[top: top + rows]
-    scenes = {"pass": (shot, shot.series_scene(doses, spp=spp, extra=extra))}
+    # label -> (scene, S0 images (doses, h, w) of a seed): the pass, then each dose's own render
+    scenes = {"pass": (shot.series_scene(doses, spp=spp, extra=extra),
+                       lambda sc, seed: Shot.render_series(sc, seed, spp)[..., 0])}
     for d in doses:
-        one = Shot(spec, material, "front", d)
-        scenes[d] = (one, one.scene(spp=spp, extra=extra))
-    render = {"pass": lambda sc, seed: Shot.render_series(sc, seed, spp)[..., 0]}
-    for label, (sh, sc) in scenes.items():   # warm-up: kernels compiled and cached
-        render.get(label, lambda sc, seed: Shot.render(sc, seed, spp)[None, ..., 0])(sc, 1)
+        scenes[d] = (Shot(spec, material, "front", d).scene(spp=spp, extra=extra),
+                     lambda sc, seed: Shot.render(sc, seed, spp)[None, ..., 0])
+    for sc, render in scenes.values():   # warm-up: kernels compiled and cached
+        render(sc, 1)
     runs = {label: {"s": 0.0, "cpu_s": 0.0, "img": []} for label in scenes}
     for seed in seeds:
-        for label, (sh, sc) in scenes.items():
+        for label, (sc, render) in scenes.items():
             t0, c0 = time.perf_counter(), time.process_time()
-            img = render.get(label, lambda sc, seed: Shot.render(sc, seed, spp)[None, ..., 0])(sc, seed)
+            img = render(sc, seed)
             runs[label]["s"] += (time.perf_counter() - t0) / len(seeds)
             runs[label]["cpu_s"] += (time.process_time() - c0) / len(seeds)
             runs[label]["img"].append(img)
