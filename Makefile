@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/simscatter info
-	$(BIN)/simscatter render --scene scenes/mus_polar3d.toml --dose-ml 30 --spp 16 --out demo-out
+	$(BIN)/simscatter render --scene scenes/mus_polar3d.toml --dose-ml 30 --sheet --out demo-out
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q
@@ -31,7 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench --sweep
 	$(BIN)/python -m simscatter.bench --integrator --width 128 --height 107 --spp 64 --seeds 8
 	$(BIN)/python -m simscatter.bench --series --width 128 --height 107 --spp 64 --seeds 4 --strip-rows 16
-	$(BIN)/python -m simscatter.bench --denoise --width 128 --height 107 --spp 64 --record
+	$(BIN)/python -m simscatter.bench --quality --record
 
 # One prepared check of the chosen variant (CUDA on a GPU, else LLVM; SIMSCATTER_VARIANT overrides): the
 # integrator's tests, region means against stored LLVM values, no recompile on a second capture, the

@@ -20,10 +20,15 @@ import numpy as np
 from . import polar
 from ._paths import data_dir
 from .capture import capture
-from .config import load_scene
+from .config import load_scene, plain_render
 from .materials import load_material
 from .medium import coefficients
 from .simulate import Shot, backend
+
+
+def _default_scene():
+    """The default rig at 64 spp, never denoised: every figure here compares renders at equal samples."""
+    return load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides(plain_render(64))
 
 
 def _polarizer_extra(shot: Shot, theta_deg: float) -> dict:
@@ -136,7 +141,7 @@ def _integrator_bench(args) -> None:
     their MSE), and the share of each of its two techniques. The efficiencies in brackets come from
     each disjoint pair of seeds alone: how far one such measurement can move."""
     info = backend()
-    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides({
+    spec = _default_scene().with_overrides({
         "render.width_px": args.width, "render.height_px": args.height, "camera.noise": "off"})
     material = load_material(spec.object.material)
     seeds = tuple(range(11, 11 + args.seeds))
@@ -164,17 +169,6 @@ def _integrator_bench(args) -> None:
     print()
 
 
-def _strip_sensor(shot: Shot, rows: int) -> dict:
-    """The scene's sensor with its film cropped to ``rows`` full-width rows through the frame's
-    centre: full pixel pitch at the cost of a small frame."""
-    from .render.scene import scene_dict
-    from .medium import coefficients as coeffs
-    sensor = scene_dict(shot.render_spec, shot.material, coeffs(shot.spec, 0.0))["sensor"]
-    film = dict(sensor["film"])
-    film.update(crop_offset_x=0, crop_offset_y=(film["height"] - rows) // 2, crop_width=film["width"], crop_height=rows)
-    return dict(sensor, film=film)
-
-
 def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
     """A pass over ``doses`` and each dose's own render, warm-up first, then in turns seed by seed.
     Returns (runs, mask): per label ("pass" and each dose) CPU and wall seconds per render and the
@@ -183,8 +177,9 @@ def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
     mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
     extra = None
     if rows:
-        extra = {"sensor": _strip_sensor(shot, rows)}
+        from .reference import crop_extra
         top = (mask.shape[0] - rows) // 2
+        extra = crop_extra(shot, spp, 0, top, mask.shape[1], rows)
         mask = mask[top: top + rows]
     # label -> (scene, S0 images (doses, h, w) of a seed): the pass, then each dose's own render
     scenes = {"pass": (shot.series_scene(doses, spp=spp, extra=extra),
@@ -230,7 +225,7 @@ def _series_bench(args) -> None:
     """``--series``: every turbid dose of an object-view from one pass against six renders."""
     info = backend()
     doses = args.series_doses
-    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides({"camera.noise": "off"})
+    spec = _default_scene().with_overrides({"camera.noise": "off"})
     material = load_material(spec.object.material)
     seeds = tuple(range(11, 11 + args.seeds))
     print(f"## Dose series in one pass ({info.variant}, {info.threads} threads)\n")
@@ -327,7 +322,7 @@ def _sweep_bench(args) -> None:
     from .sweep import executors
     info = backend()
     scene = data_dir("scenes") / "mus_polar3d.toml"
-    base = load_scene(scene)
+    base = _default_scene()
     doses = list(base.medium.dose_levels_ml)
     spec = base.with_overrides({"render.width_px": args.width, "render.height_px": args.height,
                                 "render.spp": args.spp})
@@ -343,8 +338,8 @@ def _sweep_bench(args) -> None:
     print(f"| clean + ground truth once, reused (sweep) | {reused:.2f} | {reused / n:.2f} |")
     print(f"\nsaving: **{1 - reused / naive:.0%}** of the object-view's time\n")
     qw, qh, qspp = args.quick_width, args.quick_height, args.quick_spp
-    quick = {"render.width_px": qw, "render.height_px": qh, "render.spp": qspp,
-             "medium.dose_levels_ml": doses[:3]}
+    quick = dict(plain_render(qspp), **{"render.width_px": qw, "render.height_px": qh,
+                                         "medium.dose_levels_ml": doses[:3]})
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         _sweep_run(scene, quick, executors.InProcess(), f"{tmp}/warm", "sphere", ("front",))
@@ -376,7 +371,7 @@ def _sweep_bench(args) -> None:
     full_px = base.width_px * base.height_px * base.render.spp
     default_s = fixed + slope * full_px
     samples = 121 * 7
-    print(f"\n### Default quality ({base.width_px}x{base.height_px}, {base.render.spp} spp), extrapolated\n")
+    print(f"\n### Full size ({base.width_px}x{base.height_px}, {base.render.spp} spp, undenoised), extrapolated\n")
     print(f"per sample on the sweep path (warm process, 7 doses): {q_reused:.3f} s at {qw}x{qh}, {qspp} spp "
           f"(**{3600 / q_reused:.0f} captures per hour**, quick quality) and {per_sample:.3f} s at "
           f"{args.width}x{args.height}, {args.spp} spp; a line through both (fixed {fixed:.3f} s + "
@@ -385,72 +380,6 @@ def _sweep_bench(args) -> None:
     print(f"Full twin (121 object-views x 7 doses = {samples} samples): **{samples * default_s / 3600:.0f} h "
           f"({samples * default_s / 86400:.1f} days)** at the default quality on this machine; "
           f"{samples * q_reused / 3600:.2f} h at the quick quality ({qw}x{qh}, {qspp} spp).\n")
-
-
-def _denoise_row(ref, img, mask) -> dict:
-    """Errors of ``img`` against the converged ``ref`` over ``mask``: S0 bias of the region mean and
-    per-pixel relative RMS error, per-pixel DoP (mean and RMS error), AoP (mean absolute error where
-    the reference's DoP >= 0.05)."""
-    r0, rd, ra = ref[..., 0], polar.dolp(ref), polar.aolp(ref)
-    i0, idp, ia = img[..., 0], polar.dolp(img), polar.aolp(img)
-    dang = np.degrees(np.abs(np.angle(np.exp(2j * (ia - ra))))) / 2.0   # AoP is defined modulo 180 deg
-    pol = mask & (rd >= 0.05)
-    return {"s0_bias": float(i0[mask].mean() / r0[mask].mean() - 1.0),
-            "s0_rel_rmse": float(np.sqrt(np.mean((i0[mask] - r0[mask]) ** 2)) / r0[mask].mean()),
-            "dop_ref": float(rd[mask].mean()), "dop": float(idp[mask].mean()),
-            "dop_rmse": float(np.sqrt(np.mean((idp[mask] - rd[mask]) ** 2))),
-            "aop_mae_deg": float(dang[pol].mean()) if pol.any() else None}
-
-
-def _denoise_bench(args) -> None:
-    """render.denoise = "oidn" against a converged render: its S0, DoP and AoP bias per region, and
-    the same figures for the undenoised render, at args.doses; writes render/data/denoise_bias.json
-    (the sidecar's ``denoise.bias_measured``) with --record."""
-    from .denoise import BIAS_FILE, denoise_stokes
-    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides({
-        "render.width_px": args.width, "render.height_px": args.height, "camera.noise": "off"})
-    material = load_material(spec.object.material)
-    ref_spp = args.spp * args.ref_factor
-    setup = (f"{args.width}x{args.height}, {spec.object.shape} ({material.name}), front view, default rig, "
-             f"{args.spp} spp denoised against {ref_spp} spp (simscatter_tank, another seed)")
-    print(f"## Denoiser bias (render.denoise = \"oidn\")\n\n{setup}; S0 bias = region mean over the "
-          "reference's - 1; rel RMSE per pixel (includes the reference's own noise, about "
-          f"1/{int(np.sqrt(args.ref_factor))} of the undenoised render's); DoP per pixel; AoP mean absolute "
-          "error where the reference's DoP >= 0.05\n")
-    print("| dose ml | region | image | S0 bias | S0 rel RMSE | DoP (ref) | DoP RMSE | AoP MAE deg | s |\n"
-          "|---|---|---|---|---|---|---|---|---|")
-    record = {"setup": setup, "date": time.strftime("%Y-%m-%d"),
-              "note": f"s0_rel_rmse, dop_rmse and aop_mae_deg include the {ref_spp}-spp reference's own noise",
-              "doses_ml": {}}
-    for dose in args.doses:
-        shot = Shot(spec, material, "front", dose)
-        scene = shot.scene(albedo=False, spp=args.spp)
-        raw = shot.render(scene, 11, args.spp)
-        t0 = time.perf_counter()
-        den = denoise_stokes(raw, "oidn")
-        dt = time.perf_counter() - t0
-        ref = shot.render(scene, 99, ref_spp)
-        mask = shot.trace(scene).mask
-        rows = {}
-        for region, m in (("object", mask), ("backdrop", ~mask)):
-            for label, img in (("rendered", raw), ("denoised", den)):
-                r = _denoise_row(ref, img, m)
-                rows[f"{region}_{label}"] = r
-                aop = f"{r['aop_mae_deg']:.2f}" if r["aop_mae_deg"] is not None else "-"
-                print(f"| {dose:g} | {region} | {label} | {100 * r['s0_bias']:+.2f}% | {r['s0_rel_rmse']:.3f} | "
-                      f"{r['dop']:.4f} ({r['dop_ref']:.4f}) | {r['dop_rmse']:.4f} | {aop} | "
-                      f"{dt if label == 'denoised' else 0:.2f} |")
-        record["doses_ml"][f"{dose:g}"] = rows
-    print()
-    if args.record:
-        from importlib import resources
-        from pathlib import Path
-        path = Path(str(resources.files("simscatter.render"))) / "data" / BIAS_FILE
-        path.parent.mkdir(exist_ok=True)
-        with open(path, "w") as f:
-            json.dump(record, f, indent=1)
-            f.write("\n")
-        print(f"(recorded in {path})\n")
 
 
 def main(argv=None) -> None:
@@ -471,10 +400,19 @@ def main(argv=None) -> None:
                     help="the integrator benchmark instead (simscatter_tank vs volpath, --doses)")
     ap.add_argument("--doses", type=lambda v: [float(x) for x in v.split(",")], default=[0.0, 30.0, 60.0])
     ap.add_argument("--seeds", type=int, default=4, help="--integrator: renders per integrator and dose (>= 2)")
-    ap.add_argument("--denoise", action="store_true",
-                    help="the denoiser's bias instead (render.denoise = oidn against a converged render, --doses)")
-    ap.add_argument("--ref-factor", type=int, default=16, help="--denoise: the reference's spp over --spp")
-    ap.add_argument("--record", action="store_true", help="--denoise: write render/data/denoise_bias.json")
+    ap.add_argument("--quality", action="store_true",
+                    help="the quality table instead: every setting and preset against the converged reference windows")
+    ap.add_argument("--quality-reference", action="store_true",
+                    help="render the converged reference windows (two halves each) into render/data/")
+    ap.add_argument("--windows", type=lambda v: [x for x in v.split(",") if x], default=None,
+                    help="--quality, --quality-reference: the reference windows (default: all)")
+    ap.add_argument("--reference-spp", type=int, default=10000, help="--quality-reference: spp of each half")
+    ap.add_argument("--quality-spps", type=lambda v: [int(x) for x in v.split(",")], default=None,
+                    help="--quality: the sample counts tried (default 4,16,64,256)")
+    ap.add_argument("--quality-probe-spp", type=int, default=4,
+                    help="--quality: spp of the full-size capture that the time per capture is scaled from")
+    ap.add_argument("--record", action="store_true",
+                    help="--quality: write render/data/quality.json and denoise_bias.json")
     ap.add_argument("--quick-width", type=int, default=64)
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
@@ -490,11 +428,16 @@ def main(argv=None) -> None:
     if args.series:
         _series_bench(args)
         return
-    if args.denoise:
-        _denoise_bench(args)
+    if args.quality_reference:
+        from .bench_quality import render_references
+        render_references(args)
+        return
+    if args.quality:
+        from .bench_quality import run
+        run(args)
         return
     info = backend()
-    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides(
+    spec = _default_scene().with_overrides(
         {"render.width_px": args.width, "render.height_px": args.height, "render.spp": args.spp})
     material = load_material(spec.object.material)
     seed = 5

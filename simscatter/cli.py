@@ -14,7 +14,9 @@ from pathlib import Path
 
 import click
 
-from .config import SpecError
+from .config import QUALITY_PRESETS, SpecError
+
+QUALITY_CHOICES = tuple(QUALITY_PRESETS)
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
@@ -108,6 +110,8 @@ def _positive_int(name: str, value: int | None) -> None:
               help="dose index k in the name (one dose only; default: dose / 10 ml, the real dataset's rule; other "
                    "doses: their k among the scene's levels)")
 @click.option("--view", default="front", show_default=True, help="front, back, left, right or top")
+@click.option("--quality", type=click.Choice(QUALITY_CHOICES),
+                 help="quality preset (render.quality; docs/quality.md): its spp and denoiser; --spp wins over it")
 @click.option("--spp", type=int, help="samples per pixel")
 @click.option("--width", type=int, help="image width [px] (default: sensor width / 2)")
 @click.option("--height", type=int, help="image height [px] (default: sensor height / 2)")
@@ -117,9 +121,11 @@ def _positive_int(name: str, value: int | None) -> None:
                                           "model, depth and normals (linear float32)")
 @click.option("--separate", is_flag=True, help="also render the object's diffuse and specular reflection apart "
                                                "(.mat keys I_diffuse_render, I_specular_render; 3 more renders each)")
+@click.option("--sheet", is_flag=True, help="also write OUT/<sample>_sheet.png: the four angles, DoP and AoP, turbid "
+                                            "and clean, the normal map and the mask")
 @bad_input_is_exit_2
-def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, height, seed, out_dir, exr,
-           separate) -> None:
+def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, width, height, seed, out_dir, exr,
+           separate, sheet) -> None:
     """Render one sample (and its clean-water reference) in the MuS-Polar3D layout; several doses
     of the same object-view render in one pass (one sample each, the clean reference once)."""
     import time
@@ -134,7 +140,7 @@ def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, he
     from .writers.naming import sample_index
 
     spec = load_scene(scene_path)
-    overrides = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
+    overrides = _sampler_spp(spec, _base_overrides(spp, width, height, seed, quality))
     if mesh:
         p = Path(mesh)
         overrides["object.shape"] = str(p.resolve()) if p.suffix else mesh
@@ -189,6 +195,13 @@ def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, he
         # all or none: a turbid sample never lands without its clean reference
         written = write_samples(out, [c for c in [clean] + samples if c is not None], exr=exr)
         t_write = time.perf_counter() - t1
+        if sheet:
+            from . import contact_sheet
+            for sample in samples:
+                written.append(contact_sheet.write(
+                    out / f"{sample.name}_sheet.png", sample, clean or sample,
+                    f"{sample.name}: {spec.width_px}x{spec.height_px}, {sample.metadata['spp']} spp, "
+                    f"render.quality = {spec.render.quality}, denoise {spec.render.denoise}, seed {seed_}"))
     for p in written:
         click.echo(str(p))
     for sample in samples:
@@ -199,6 +212,9 @@ def render(scene_path, mesh, label, material, dose_text, k, view, spp, width, he
                    + (f"one pass with {', '.join(f'{d:g}' for d in shared['doses_ml'])} ml; " if shared else "")
                    + f"build {tm['scene_build']:.2f} s, render {tm['stokes_render']:.2f} s + clean {tm['clean_render']:.2f} s, "
                    f"ground truth {tm['ground_truth']:.2f} s, write {t_write:.2f} s, total {time.perf_counter() - t0:.2f} s")
+    if samples:
+        from .quality import describe
+        click.echo(describe(samples[0].metadata["quality"]))
 
 
 def _parse_doses(text: str, option: str = "--doses") -> list[float]:
@@ -372,14 +388,15 @@ def _executor(workers: int, scheduler: str | None, kind: str, threads: int | Non
     return executors.ProcessPool(workers, threads)
 
 
-def _base_overrides(spp, width, height, seed) -> dict:
+def _base_overrides(spp, width, height, seed, quality=None) -> dict:
     """The spec overrides of the common options (checked); ``--seed`` becomes ``render.seed``, the
-    one place every command reads the seed from."""
+    one place every command reads the seed from. ``--quality`` first: the keys given with it win."""
     for n, v in (("--spp", spp), ("--width", width), ("--height", height)):
         _positive_int(n, v)
     if seed is not None and not 0 <= seed < 2**31:
         raise SpecError(f"--seed = {seed} must be in [0, 2^31)")
-    ovr = {"render.spp": spp, "render.width_px": width, "render.height_px": height, "render.seed": seed}
+    ovr = {"render.quality": quality, "render.spp": spp, "render.width_px": width, "render.height_px": height,
+           "render.seed": seed}
     return {k: v for k, v in ovr.items() if v is not None}
 
 
@@ -422,6 +439,8 @@ _sweep_common = [
     click.option("--executor", "kind", type=click.Choice(["auto", "process", "dask"]), default="auto",
                  show_default=True, help="with --workers > 1: Dask LocalCluster or a plain process pool"),
     click.option("--threads", type=int, help="Dr.Jit threads per worker (default: cores / workers)"),
+    click.option("--quality", type=click.Choice(QUALITY_CHOICES),
+                 help="quality preset (render.quality; docs/quality.md): its spp and denoiser; --spp wins over it"),
     click.option("--spp", type=int, help="samples per pixel"),
     click.option("--width", type=int, help="image width [px]"),
     click.option("--height", type=int, help="image height [px]"),
@@ -451,7 +470,7 @@ def _with_common(fn):
 @click.option("--separate", is_flag=True, help="also render each sample's diffuse and specular reflection apart "
                                                "(I_diffuse_render, I_specular_render; 3 more renders each)")
 @bad_input_is_exit_2
-def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
+def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, quality, spp, width, height, seed,
           split_text, truth, views, doses_text, independent_doses, doses_per_pass, exr, separate) -> None:
     """Every object x view x dose in the MuS-Polar3D layout, with split lists, manifest and README.
     Resumable: rerun the same command to finish an interrupted run. Exit 1 if some samples failed."""
@@ -460,7 +479,7 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
     from .sweep.run import run_plan
 
     spec = load_scene(scene_path)
-    ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
+    ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed, quality))
     if doses_text:
         dl = _parse_doses(doses_text)
         if len(dl) < 2 or dl[0] != 0 or any(b <= a for a, b in zip(dl, dl[1:])):
@@ -478,7 +497,7 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
                       doses_per_pass=per_pass)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("sweep", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
-                                   ("--views", ",".join(view_list)), ("--doses", doses_text), ("--spp", spp),
+                                   ("--views", ",".join(view_list)), ("--doses", doses_text), ("--quality", quality), ("--spp", spp),
                                    ("--width", width), ("--height", height), ("--seed", seed),
                                    ("--split", split_text), ("--independent-doses", independent_doses or None),
                                    ("--truth", truth or None), ("--exr", exr or None),
@@ -495,7 +514,7 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
 @click.option("--doses-per-config", type=int, default=1, show_default=True,
               help="turbid doses per drawn configuration, rendered from one set of paths (must divide --count)")
 @bad_input_is_exit_2
-def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, spp, width, height, seed,
+def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, quality, spp, width, height, seed,
              split_text, truth, count, dose_range, ntu_range, doses_per_config) -> None:
     """A randomized pretraining set: material within its class ranges, view, pose, scale and offset,
     lighting, texture class and dose (or NTU) drawn per sample from the seed; same layout, parameters
@@ -505,7 +524,7 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
     from .sweep.run import run_plan
 
     spec = load_scene(scene_path)
-    ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed))
+    ovr = _sampler_spp(spec, _base_overrides(spp, width, height, seed, quality))
     lohi = _parse_doses(dose_range, "--dose-range")
     if len(lohi) != 2:
         raise SpecError(f"--dose-range = {dose_range!r} must be lo,hi")
@@ -522,7 +541,7 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
     command = _canonical("pretrain", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
                                       ("--count", count), ("--doses-per-config", doses_per_config if doses_per_config > 1 else None),
                                       ("--dose-range", None if ntu_range else dose_range),
-                                      ("--ntu-range", ntu_range), ("--spp", spp),
+                                      ("--ntu-range", ntu_range), ("--quality", quality), ("--spp", spp),
                                       ("--width", width), ("--height", height), ("--seed", seed),
                                       ("--split", split_text), ("--truth", truth or None), ("--out", "DIR")])
     _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
@@ -549,9 +568,9 @@ def validate(scene_path, out_dir, quick, width, height, spp, n_seeds, seed, dose
 
     from . import validate as val
     from ._outdir import writing
-    from .config import load_scene
+    from .config import load_scene, unbiased
 
-    spec = load_scene(scene_path)
+    spec = unbiased(load_scene(scene_path), "validate")
     if spec.lighting.spectrum != "flat":
         raise SpecError(f"lighting.spectrum = {spec.lighting.spectrum!r}: validate compares with Eq. 1 for spectrally "
                         "flat lights; use a scene with lighting.spectrum = \"flat\"")
@@ -627,9 +646,9 @@ def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed,
     only gain x radiance); write a scene file."""
     from . import calibrate as cal
     from ._outdir import check_writable
-    from .config import load_scene
+    from .config import load_scene, unbiased
 
-    spec = load_scene(scene_path)
+    spec = unbiased(load_scene(scene_path), "calibrate")
     for n, v in (("--nodes", n_nodes), ("--width", width), ("--height", height), ("--spp", spp)):
         _positive_int(n, v)
     if not 0 <= seed < 2**31:

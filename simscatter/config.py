@@ -123,18 +123,41 @@ class CameraSpec:
         return math.degrees(2.0 * math.atan(0.5 * self.sensor_width_mm / self.focal_length_mm))
 
 
+#: ``render.quality``: what each preset sets when the scene does not set the key itself
+#: (docs/quality.md; chosen from ``python -m simscatter.bench --quality``, BENCHMARKS.md "Quality").
+#: "reference": unbiased, never denoised (validate, the oracle's truth); "dataset": the least time
+#: that meets the dataset bar at every dose; "preview": a few seconds, at a quarter of the size.
+#: "custom": the preset sets nothing (the scene gives ``render.spp``; no denoiser unless it asks)
+QUALITY_PRESETS = {
+    "preview": {"spp": 4, "denoise": "oidn", "denoise_images": "four", "denoise_quality": "high",
+                "width_px": 306, "height_px": 256},
+    "dataset": {"spp": 16, "denoise": "oidn", "denoise_images": "four", "denoise_quality": "high",
+                "width_px": 0, "height_px": 0},
+    "reference": {"spp": 256, "denoise": "off", "width_px": 0, "height_px": 0},
+    "custom": {},
+}
+DEFAULT_QUALITY = "dataset"
+
+
 @dataclass(frozen=True)
 class RenderSpec:
-    spp: int = spec_field(1, 1 << 20)
     seed: int = spec_field(0, 2**31 - 1)
     max_depth: int = spec_field(-1, 100000)  # -1 = unlimited (Russian roulette ends paths)
     sampler: str = spec_field(choices=("stratified", "independent", "ldsampler", "multijitter"))
+    spp: int = spec_field(1, 1 << 20, default=64)   # samples per pixel (the preset's when left out)
     # "tank": simscatter_tank (render/tank.py: spectral MIS, next-event estimation through the
     # walls); "volpath": Mitsuba's volpath, the reference it is tested against
+    # the quality preset (QUALITY_PRESETS): it fills spp, denoise and the denoiser's options (and the
+    # preview's size) where the scene leaves them out; keys the scene sets win over it
+    quality: str = spec_field(choices=tuple(QUALITY_PRESETS), default=DEFAULT_QUALITY)
     integrator: str = spec_field(choices=("tank", "volpath"), default="tank")
-    # "oidn": Intel Open Image Denoise on each render's four analyzer images (simscatter/denoise.py;
-    # biased: its measured bias goes into the sidecar); "off": the renders as they are
+    # "oidn": Intel Open Image Denoise before the sensor model (simscatter/denoise.py; biased: its
+    # measured errors go into the sidecar); "off": the renders as they are
     denoise: str = spec_field(choices=("off", "oidn"), default="off")
+    # the analyzer images it denoises: "three" (0/60/120 deg in one colour call) or "four" (the
+    # camera's 0/45/90/135, one call each); OIDN's quality mode
+    denoise_images: str = spec_field(choices=("four", "three"), default="four")
+    denoise_quality: str = spec_field(choices=("high", "balanced", "fast"), default="high")
     width_px: int = spec_field(0, 20000, default=0)  # 0 = sensor_width_px / 2 (one micro-polarizer channel)
     height_px: int = spec_field(0, 20000, default=0)
 
@@ -167,6 +190,8 @@ class SceneSpec:
     render: RenderSpec
     medium: MediumSpec
     source: str = ""  # path of the TOML file the spec came from (for relative mesh paths)
+    # the render keys the scene left out (the quality preset or the defaults filled them in)
+    preset_keys: tuple = ()
 
     @property
     def width_px(self) -> int:
@@ -184,11 +209,22 @@ class SceneSpec:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
+        d.pop("preset_keys")
         return d
 
+    def preset_overrides(self) -> dict:
+        """The keys the scene set itself that differ from its quality preset's ({key: value})."""
+        preset = QUALITY_PRESETS[self.render.quality]
+        return {f"render.{k}": getattr(self.render, k) for k, v in preset.items()
+                if k not in self.preset_keys and getattr(self.render, k) != v}
+
     def with_overrides(self, overrides: dict[str, Any]) -> "SceneSpec":
-        """A new validated spec with dotted keys replaced, e.g. ``{"render.spp": 16}``."""
+        """A new validated spec with dotted keys replaced, e.g. ``{"render.spp": 16}``. Keys the
+        quality preset filled are filled again from the (possibly new) preset."""
         d = self.to_dict()
+        for k in self.preset_keys:
+            if f"render.{k}" not in overrides:
+                d["render"].pop(k, None)
         for key, value in overrides.items():
             node = d
             *parents, leaf = key.split(".")
@@ -267,6 +303,7 @@ def spec_from_dict(d: dict, source: str = "") -> SceneSpec:
     name = d.get("name")
     if not isinstance(name, str) or not name:
         raise SpecError("scene.name must be a non-empty string")
+    filled = _fill_preset(d.get("render"))
     parts = {}
     for sec, cls in _SECTIONS.items():
         if sec not in d:
@@ -284,7 +321,43 @@ def spec_from_dict(d: dict, source: str = "") -> SceneSpec:
     if parts["lighting"].ceiling_radiance > 0 and parts["lighting"].ceiling_height_m <= top:
         raise SpecError(f"scene.lighting.ceiling_height_m = {parts['lighting'].ceiling_height_m} must be above "
                         f"the tank's top face ({top:.3f} m above its centre)")
-    return SceneSpec(name=name, source=source, **parts)
+    return SceneSpec(name=name, source=source, preset_keys=filled, **parts)
+
+
+def plain_render(spp: int = 64) -> dict:
+    """Overrides for exactly ``spp`` samples per pixel, never denoised: benchmarks and checks that
+    compare renders with each other or with stored values."""
+    return {"render.quality": "custom", "render.spp": int(spp), "render.denoise": "off"}
+
+
+def unbiased(spec: SceneSpec, command: str) -> SceneSpec:
+    """The spec for a command that must never denoise (validate, calibrate): a denoising quality
+    the scene only inherited (the default preset) becomes "reference"; a denoiser the scene asks
+    for itself (``render.quality`` or ``render.denoise`` in its file) is refused."""
+    r = spec.render
+    if r.denoise == "off":
+        return spec
+    if "denoise" not in spec.preset_keys:
+        raise SpecError(f"{command} renders unbiased images only, and the scene sets render.denoise = {r.denoise!r}: "
+                        "remove it, or set render.quality = \"reference\"")
+    if "quality" not in spec.preset_keys:
+        raise SpecError(f"{command} renders unbiased images only, and the scene's render.quality = {r.quality!r} "
+                        "denoises: use render.quality = \"reference\" (never denoised)")
+    return spec.with_overrides({"render.quality": "reference"})
+
+
+def _fill_preset(render) -> tuple:
+    """Fill the render table's missing keys from its quality preset, in place. Returns every render
+    key the table left out (filled by the preset or left to its default): those are the keys a
+    change of preset may set again (:meth:`SceneSpec.with_overrides`)."""
+    if not isinstance(render, dict):
+        return ()
+    absent = tuple(f.name for f in dataclasses.fields(RenderSpec) if f.name not in render)
+    render.setdefault("quality", DEFAULT_QUALITY)
+    preset = QUALITY_PRESETS.get(render["quality"]) if isinstance(render["quality"], str) else None
+    for k, v in (preset or {}).items():   # an unknown preset: build_dataclass names the bad value
+        render.setdefault(k, v)
+    return absent
 
 
 def read_toml(path: str | Path, what: str = "file") -> dict:

@@ -1,12 +1,19 @@
-"""Optional denoising of the rendered Stokes images (scene key ``render.denoise``; off by default).
+"""Denoising of the rendered Stokes images (scene keys ``render.denoise``, ``denoise_images``,
+``denoise_quality``; the quality presets choose them: docs/quality.md).
 
-``"oidn"``: Intel Open Image Denoise (its RT filter, HDR mode, high quality; Áfra, Intel 2019-2024,
-through the ``pyoidn`` binding; its trained weights ship inside the library, nothing is
-downloaded) applied to the four ideal analyzer images I0, I45, I90, I135 of each render (the
-turbid sample and its clean reference), which are non-negative for every physical Stokes vector;
-S0, S1 and S2 are then their least-squares Stokes vector (S0 = (I0 + I45 + I90 + I135) / 2,
-S1 = I0 - I90, S2 = I45 - I135; S1 and S2 scaled down where their degree of linear polarization
-would pass 1) and S3, which no analyzer of the camera sees, is kept as rendered.
+``"oidn"``: Intel Open Image Denoise (its RT filter in HDR mode; Áfra, Intel 2019-2024, through the
+``pyoidn`` binding; its trained weights ship inside the library, nothing is downloaded) applied to
+ideal analyzer images of each render (the turbid sample and its clean reference), which are
+non-negative for every physical Stokes vector:
+
+- ``"three"``: the 0, 60 and 120 deg images as the three channels of one colour image. Three
+  analyzers 60 deg apart fix S0, S1 and S2 exactly (S0 = 2/3 (I0 + I60 + I120), S1 = 2/3 (2 I0 - I60
+  - I120), S2 = 2 (I60 - I120) / sqrt 3), and one call lets the filter see them together;
+- ``"four"``: the camera's own I0, I45, I90, I135, one call each; S0..S2 are their least-squares
+  Stokes vector (S0 = (I0 + I45 + I90 + I135) / 2, S1 = I0 - I90, S2 = I45 - I135).
+
+S1 and S2 are scaled down where their degree of linear polarization would pass 1, and S3, which
+no analyzer of the camera sees, is kept as rendered.
 It runs before the sensor model (gain, shot and read noise, quantization), so the sensor's own
 noise stays in the images. No albedo or normal guides: the only noise-free guides this project
 has are the traced ground truth, and a denoiser guided by the object's outline and normals would
@@ -14,8 +21,9 @@ draw them into turbid frames where the medium hides them, leaking ground truth i
 images descattering methods are scored on.
 
 A denoiser is biased. Its bias on S0, DoP and AoP, measured by ``python -m simscatter.bench
---denoise`` against a converged render, is kept in ``render/data/denoise_bias.json`` and copied
-into every sidecar of a denoised capture. ``simscatter validate`` never denoises.
+--quality`` against converged reference windows (:mod:`simscatter.reference`), is kept in
+``render/data/denoise_bias.json`` and copied into every sidecar of a denoised capture.
+``simscatter validate`` never denoises.
 """
 from __future__ import annotations
 
@@ -39,10 +47,39 @@ def _oidn():
     return pyoidn
 
 
-def denoise_stokes(stokes: np.ndarray, method: str) -> np.ndarray:
-    """(h, w, 4) S0..S3 -> the same, denoised by ``method`` (one of :data:`METHODS`)."""
+#: which analyzer images go through the denoiser: "four" (0/45/90/135 deg, one call each, the
+#: camera's own angles) or "three" (0/60/120 deg, non-negative, which fix S0-S2 exactly, as the
+#: three channels of one colour call: 4x faster, but its DoP error is up to 2x the four's,
+#: BENCHMARKS.md "Quality")
+IMAGES = ("four", "three")
+#: OIDN's quality modes (its RT filter's ``quality``)
+QUALITIES = ("high", "balanced", "fast")
+_C, _S = np.cos(np.radians(120.0)), np.sin(np.radians(120.0))
+
+
+def _analyzers3(stokes: np.ndarray) -> np.ndarray:
+    """(h, w, 3) ideal analyzer images at 0, 60 and 120 deg: I = (S0 + S1 cos 2t + S2 sin 2t) / 2."""
+    s0, s1, s2 = stokes[..., 0], stokes[..., 1], stokes[..., 2]
+    return 0.5 * np.stack([s0 + s1, s0 + _C * s1 + _S * s2, s0 + _C * s1 - _S * s2], axis=-1)
+
+
+def _from_analyzers3(i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """S0, S1, S2 from the 0/60/120 deg images (the inverse of :func:`_analyzers3`)."""
+    s0 = (2.0 / 3.0) * i.sum(axis=-1)
+    s1 = (2.0 / 3.0) * (2.0 * i[..., 0] - i[..., 1] - i[..., 2])
+    s2 = (i[..., 1] - i[..., 2]) / _S
+    return s0, s1, s2
+
+
+def denoise_stokes(stokes: np.ndarray, method: str, images: str = "four", quality: str = "high") -> np.ndarray:
+    """(h, w, 4) S0..S3 -> the same, denoised by ``method`` (one of :data:`METHODS`) on the analyzer
+    ``images`` (:data:`IMAGES`) at OIDN ``quality`` (:data:`QUALITIES`)."""
     if method not in METHODS:
         raise ValueError(f"render.denoise = {method!r}: choose one of {', '.join(METHODS)}")
+    if images not in IMAGES:
+        raise ValueError(f"render.denoise_images = {images!r}: choose one of {', '.join(IMAGES)}")
+    if quality not in QUALITIES:
+        raise ValueError(f"render.denoise_quality = {quality!r}: choose one of {', '.join(QUALITIES)}")
     if method == "off":
         return stokes
     stokes = np.asarray(stokes, dtype=np.float64)
@@ -51,18 +88,22 @@ def denoise_stokes(stokes: np.ndarray, method: str) -> np.ndarray:
     if not np.all(np.isfinite(stokes)):
         raise ValueError("the render has NaN or Inf pixels; refusing to denoise them")
     oidn = _oidn()
-    images = np.maximum(four_angles(stokes), 0.0)
-    out = []
-    for im in np.moveaxis(images, -1, 0):
-        rgb = np.ascontiguousarray(np.repeat(im[..., None], 3, axis=2), dtype=np.float32)
-        den = oidn.denoise(rgb, hdr=True, quality="high")
-        out.append(np.maximum(np.asarray(den, dtype=np.float64).mean(axis=2), 0.0))
-    i0, i45, i90, i135 = out
     result = stokes.copy()
-    result[..., 0] = 0.5 * (i0 + i45 + i90 + i135)
-    s1, s2 = i0 - i90, i45 - i135
-    # independently denoised pairs need not sum to the same S0: keep the linear DoP <= 1
-    shrink = np.minimum(1.0, result[..., 0] / np.maximum(np.hypot(s1, s2), 1e-30))
+    if images == "three":
+        rgb = np.ascontiguousarray(np.maximum(_analyzers3(stokes), 0.0), dtype=np.float32)
+        den = np.maximum(np.asarray(oidn.denoise(rgb, hdr=True, quality=quality), dtype=np.float64), 0.0)
+        s0, s1, s2 = _from_analyzers3(den)
+    else:
+        out = []
+        for im in np.moveaxis(np.maximum(four_angles(stokes), 0.0), -1, 0):
+            rgb = np.ascontiguousarray(np.repeat(im[..., None], 3, axis=2), dtype=np.float32)
+            den = oidn.denoise(rgb, hdr=True, quality=quality)
+            out.append(np.maximum(np.asarray(den, dtype=np.float64).mean(axis=2), 0.0))
+        i0, i45, i90, i135 = out
+        s0, s1, s2 = 0.5 * (i0 + i45 + i90 + i135), i0 - i90, i45 - i135
+    result[..., 0] = s0
+    # denoised images need not make a physical Stokes vector: keep the linear DoP <= 1
+    shrink = np.minimum(1.0, s0 / np.maximum(np.hypot(s1, s2), 1e-30))
     result[..., 1] = s1 * shrink
     result[..., 2] = s2 * shrink
     if not np.all(np.isfinite(result)):
@@ -80,13 +121,25 @@ def measured_bias() -> dict | None:
         return None
 
 
-def sidecar_entry(method: str) -> dict:
-    """The sidecar's ``denoise``: what was applied and the bias measured for it."""
+def setting_label(spp: int, method: str, images: str, quality: str) -> str:
+    """The quality benchmark's name of a setting (its rows in ``denoise_bias.json``)."""
+    return f"{spp} spp, off" if method == "off" else f"{spp} spp, {method} {images} {quality}"
+
+
+def sidecar_entry(method: str, images: str = "four", quality: str = "high", spp: int | None = None) -> dict:
+    """The sidecar's ``denoise``: what was applied and the biases the quality benchmark measured
+    for this setting (None where it was not measured at this sample count)."""
     if method == "off":
         return {"method": "off"}
     from importlib.metadata import version
     from pyoidn.version import oidn_version
+    measured = measured_bias()
+    label = setting_label(spp, method, images, quality) if spp is not None else None
+    bias = (measured or {}).get("settings", {}).get(label) if label else None
+    what = ("the 0/60/120 deg analyzer images of each render as one colour image" if images == "three"
+            else "the four 0/45/90/135 deg analyzer images of each render, one call each")
     return {"method": method, "library": f"Intel Open Image Denoise {oidn_version} (pyoidn {version('pyoidn')})",
-            "filter": "RT, hdr, quality high, no auxiliary images",
-            "applied_to": "the four ideal analyzer images of each render (turbid and clean), before the sensor model",
-            "bias_measured": measured_bias()}
+            "filter": f"RT, hdr, quality {quality}, no auxiliary images", "images": images, "quality": quality,
+            "applied_to": f"{what} (turbid and clean), before the sensor model",
+            "bias_measured": bias, "bias_setting": label,
+            "bias_source": "render/data/denoise_bias.json (python -m simscatter.bench --quality --record)"}

@@ -64,8 +64,8 @@ class _Parser(argparse.ArgumentParser):
 
 def _default_spec(overrides: dict | None = None):
     from ._paths import data_dir
-    from .config import load_scene
-    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml")
+    from .config import load_scene, plain_render
+    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides(plain_render(64))
     return spec.with_overrides(overrides) if overrides else spec
 
 

@@ -13,12 +13,20 @@ S2[, S3]) before the sensor model:
 - ``s0_rel_rmse``: sqrt(mean (t - r)^2 - mean var(r)) / mean r, the per-pixel relative error of S0;
 - ``dop_rmse``: the same for the degree of linear polarization (absolute, no unit);
 - ``aop_rmse_deg``: the same for the angle of linear polarization [deg], over the pixels whose
-  reference DoP is at least ``AOP_MIN_DOP`` (elsewhere the angle is not defined by the light);
-- ``s0_bias``, ``dop_bias``, ``aop_bias_deg``: the region means' differences (S0 relative);
+  reference DoP is at least ``AOP_MIN_DOP`` (elsewhere the angle is not defined by the light), when
+  there are at least ``AOP_MIN_PIXELS`` of them (else None: a handful of pixels says nothing);
+- ``s0_bias``, ``dop_bias``: the region means' differences (S0 relative); ``aop_bias_deg``: the
+  angle of the test's mean linear Stokes vector (S1, S2) over those pixels minus the reference's.
+  Linear in the Stokes vector, so an unbiased render has none, however noisy (the mean of
+  per-pixel angle differences is not: noise scatters a weakly polarized pixel's angle);
 - ``*_ref_floor``: the reference's own contribution that was subtracted (its standard deviation),
   so that a figure far below its floor reads as "not resolved by this reference".
 """
 from __future__ import annotations
+
+import json
+from functools import cache
+from importlib import resources
 
 import numpy as np
 
@@ -26,6 +34,8 @@ from . import polar
 
 #: the reference DoP below which the AoP error is not counted [-]
 AOP_MIN_DOP = 0.05
+#: the fewest such pixels for which AoP figures are given
+AOP_MIN_PIXELS = 100
 
 
 def _msd_minus_floor(diff2: np.ndarray, floor2: np.ndarray) -> tuple[float, float]:
@@ -64,11 +74,12 @@ def region_quality(test: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray, mask:
     out["dop_bias"] = float(dt.mean() - dr_.mean())
     pol = dr_ >= AOP_MIN_DOP
     out["aop_pixels"] = int(pol.sum())
-    if pol.any():
+    if pol.sum() >= AOP_MIN_PIXELS:
         at, ar, aa, ab = (polar.aolp(x)[pol] for x in (t, r, a, b))
         e, f = _msd_minus_floor(_angle_diff(at, ar) ** 2, _angle_diff(aa, ab) ** 2 / 4)
         out["aop_rmse_deg"], out["aop_ref_floor_deg"] = float(np.degrees(e)), float(np.degrees(f))
-        out["aop_bias_deg"] = float(np.degrees(_angle_diff(at, ar).mean()))
+        mt, mr = polar.aolp(t[pol].mean(axis=0)), polar.aolp(r[pol].mean(axis=0))
+        out["aop_bias_deg"] = float(np.degrees(_angle_diff(mt, mr)))
     else:
         out["aop_rmse_deg"] = out["aop_ref_floor_deg"] = out["aop_bias_deg"] = None
     return out
@@ -80,3 +91,59 @@ def sensor_relative_noise(noise, value: float = 0.5) -> float:
     the default rig's 10,500 e- full well)."""
     mean, var = noise.expected(np.asarray(float(value)))
     return float(np.sqrt(var) / mean)
+
+
+#: the quality benchmark's record (``python -m simscatter.bench --quality --record``)
+RECORD_FILE = "quality.json"
+
+
+@cache
+def measured() -> dict | None:
+    """The quality benchmark's record, None if it was never recorded."""
+    path = resources.files("simscatter.render") / "data" / RECORD_FILE
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+
+
+def preset_entry(spec) -> dict:
+    """The sidecar's ``quality``: the preset, the keys the scene set over it, and the errors the
+    quality benchmark measured for the preset (None when a key overrides it, or for "custom")."""
+    name = spec.render.quality
+    over = spec.preset_overrides()
+    rec = measured()
+    m = None
+    if name != "custom" and not over and rec is not None:
+        m = rec.get("presets", {}).get(name)
+        if m is not None:
+            m = dict(m, measured_on=rec.get("date"), against="the converged reference windows of "
+                     "simscatter/reference.py (worst window and dose; docs/quality.md)")
+    return {"preset": name, "overridden": over, "measured": m}
+
+
+def preset_line(name: str, worst: dict, minutes: float, errors: bool = False, frame: str = "full-size") -> str:
+    """The benchmark's one line per preset (worst window and dose); ``errors``: add the standard
+    errors of the four figures over the test seeds; ``frame``: the capture's size (the preview's own)."""
+    line = (f"quality {name}: S0 error object {worst['s0_object_x_sensor']:.2f}x sensor, backdrop "
+            f"{worst['s0_backdrop_x_sensor']:.2f}x sensor, DoP error {worst['dop_rmse']:.3f}, AoP bias "
+            f"{worst['aop_bias_deg']:.1f} deg, {minutes:.2f} min per {frame} capture")
+    if errors:
+        se = [worst.get(k + "_se") for k in ("s0_object_x_sensor", "s0_backdrop_x_sensor", "dop_rmse", "aop_bias_deg")]
+        fmt = ("{:.2f}x", "{:.2f}x", "{:.3f}", "{:.1f} deg")
+        line += " (standard errors " + ", ".join("-" if v is None else f.format(v) for f, v in zip(fmt, se)) + ")"
+    return line
+
+
+def describe(entry: dict) -> str:
+    """A sidecar's ``quality`` entry in one line: the preset's measured errors, or why there are none."""
+    name, m = entry["preset"], entry.get("measured")
+    if m is not None:
+        return preset_line(name, m["worst"], m["minutes_per_full_size_capture"], frame=m.get("frame", "full-size")) + \
+            f" (measured {m.get('measured_on', '?')} against converged references; docs/quality.md)"
+    if name == "custom":
+        return "quality custom: not measured (render.quality = \"custom\"; docs/quality.md has the table)"
+    if entry.get("overridden"):
+        keys = ", ".join(f"{k} = {v}" for k, v in entry["overridden"].items())
+        return f"quality {name}, with {keys} set over it: not measured at this setting (docs/quality.md has the table)"
+    return f"quality {name}: no measurement recorded (python -m simscatter.bench --quality --record)"

@@ -35,20 +35,6 @@ def test_integrator_bench_needs_two_seeds(capsys):
     assert exc.value.code == 2 and "--seeds must be at least 2" in capsys.readouterr().err
 
 
-@pytest.mark.slow
-def test_denoise_bench_reports_both_images_per_region(capsys, variant):
-    from simscatter.bench import main
-    main(["--denoise", "--width", "24", "--height", "20", "--spp", "4", "--ref-factor", "4", "--doses", "30"])
-    out = capsys.readouterr().out
-    rows = [[c.strip() for c in l.split("|")[1:-1]] for l in out.splitlines() if l.startswith("| 30 |")]
-    assert [(r[1], r[2]) for r in rows] == [("object", "rendered"), ("object", "denoised"),
-                                            ("backdrop", "rendered"), ("backdrop", "denoised")]
-    # the denoised image is closer to the 16-spp reference, pixel by pixel, than the 4-spp render
-    rmse = {(r[1], r[2]): float(r[4]) for r in rows}
-    assert rmse[("backdrop", "denoised")] < rmse[("backdrop", "rendered")]
-    assert "recorded in" not in out        # without --record the shipped measurement is left alone
-
-
 def test_rel_noise_recovers_a_known_noise():
     """Renders = 2.0 + Gaussian noise of sigma 0.3 (0.15 relative) in one region, 0.6 in the other."""
     import numpy as np

@@ -37,10 +37,11 @@ def test_off_returns_the_render_itself():
     assert denoise_stokes(s, "off") is s
 
 
-def test_oidn_cuts_noise_and_keeps_the_means():
+@pytest.mark.parametrize("images", ["three", "four"])
+def test_oidn_cuts_noise_and_keeps_the_means(images):
     clean, aop = _field()
     noisy = _noisy(clean, 0.3, seed=1)
-    den = denoise_stokes(noisy, "oidn")
+    den = denoise_stokes(noisy, "oidn", images)
     assert den.shape == noisy.shape and np.isfinite(den).all()
     err = lambda img: np.sqrt(np.mean((img[..., 0] - clean[..., 0]) ** 2)) / clean[..., 0].mean()
     assert err(den) < 0.5 * err(noisy)                              # at least 2x less noise on S0
@@ -55,10 +56,11 @@ def test_oidn_cuts_noise_and_keeps_the_means():
     assert np.array_equal(den[..., 3], noisy[..., 3])                # S3: no analyzer sees it
 
 
-def test_fully_polarized_light_stays_physical():
+@pytest.mark.parametrize("images", ["three", "four"])
+def test_fully_polarized_light_stays_physical(images):
     s, _ = _field(64, 64)
     s[..., 1:3] /= 0.3                                               # DoP 1
-    den = denoise_stokes(_noisy(s, 0.2, seed=2), "oidn")
+    den = denoise_stokes(_noisy(s, 0.2, seed=2), "oidn", images)
     dop, _ = _dop_aop(den)
     assert (dop <= 1.0 + 1e-9).all() and dop.mean() > 0.8
 
@@ -72,6 +74,25 @@ def test_bad_renders_are_refused(bad, needle):
 def test_unknown_method_is_refused():
     with pytest.raises(ValueError, match="choose one of"):
         denoise_stokes(_field(4, 4)[0], "bm3d")
+    with pytest.raises(ValueError, match="denoise_images"):
+        denoise_stokes(_field(4, 4)[0], "oidn", "two")
+    with pytest.raises(ValueError, match="denoise_quality"):
+        denoise_stokes(_field(4, 4)[0], "oidn", "three", "best")
+
+
+def test_three_analyzers_fix_s0_s2_exactly_and_are_non_negative():
+    """Malus at 0/60/120 deg and back: the identity on S0..S2; every physical vector (DoP <= 1)
+    gives non-negative images, and a fully polarized one a zero where the analyzer crosses it."""
+    from simscatter.denoise import _analyzers3, _from_analyzers3
+    rng = np.random.default_rng(4)
+    s0 = rng.uniform(0.1, 2.0, 500)
+    dop, psi = rng.uniform(0, 1, 500), rng.uniform(0, np.pi, 500)
+    s = np.stack([s0, s0 * dop * np.cos(2 * psi), s0 * dop * np.sin(2 * psi)], axis=-1)
+    i = _analyzers3(s)
+    assert (i >= -1e-12).all()
+    np.testing.assert_allclose(np.stack(_from_analyzers3(i), axis=-1), s, atol=1e-12)
+    # horizontal light, fully polarized: I(0) = S0, I(60) = I(120) = S0 cos^2(60 deg) = S0 / 4
+    np.testing.assert_allclose(_analyzers3(np.array([1.0, 1.0, 0.0])), [1.0, 0.25, 0.25], atol=1e-12)
 
 
 def test_bad_scene_key_is_refused(quick_spec):
@@ -91,7 +112,10 @@ def test_capture_records_the_denoiser_and_its_measured_bias(variant, quick_spec)
     assert off.metadata["denoise"] == {"method": "off"}
     d = on.metadata["denoise"]
     assert d["method"] == "oidn" and "Open Image Denoise" in d["library"]
-    assert d["bias_measured"] == measured_bias() and "30" in d["bias_measured"]["doses_ml"]
+    # the biases the quality benchmark measured at this setting (4 spp is one of its sample counts)
+    assert d["bias_setting"] == "4 spp, oidn four high" and d["images"] == "four"
+    assert d["bias_measured"] == measured_bias()["settings"][d["bias_setting"]]
+    assert set(d["bias_measured"]["vase_resin"]) == {"0", "30", "60"}
     assert on.metadata["seed"] == 5 and np.isfinite(on.images).all()
     # the same render, denoised: smoother (less pixel-to-pixel variation) and about as bright
     rough = lambda img: np.abs(np.diff(img[..., 0], axis=1)).mean()

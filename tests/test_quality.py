@@ -75,6 +75,25 @@ def test_an_exact_test_image_has_no_error_and_a_rotated_one_its_angle():
     assert q["dop_rmse"] < 0.002                       # a rotation keeps the degree
 
 
+def test_aop_bias_is_that_of_the_mean_stokes_vector_and_needs_enough_pixels():
+    """Weakly polarized pixels (DoP 0.06) under heavy noise on S1, S2 (0.03 against |S12| 0.03):
+    unbiased, so the mean Stokes vector's angle moves by well under a degree; a region with fewer
+    than AOP_MIN_PIXELS polarized pixels gets no AoP figures."""
+    rng = np.random.default_rng(5)
+    h = w = 120
+    truth = np.zeros((h, w, 3))
+    truth[..., 0] = 0.5
+    truth[..., 1], truth[..., 2] = 0.03 * np.cos(np.radians(40)), 0.03 * np.sin(np.radians(40))
+    test = _noisy(truth, 0.01, 0.03, rng)
+    a, b = _noisy(truth, 0.001, 0.001, rng), _noisy(truth, 0.001, 0.001, rng)
+    q = quality.region_quality(test, a, b, np.ones((h, w), bool))
+    assert q["aop_rmse_deg"] > 20 and abs(q["aop_bias_deg"]) < 1.0
+    few = np.zeros((h, w), bool)
+    few[0, :quality.AOP_MIN_PIXELS - 1] = True
+    q = quality.region_quality(test, a, b, few)
+    assert q["aop_pixels"] == quality.AOP_MIN_PIXELS - 1 and q["aop_bias_deg"] is None and q["aop_rmse_deg"] is None
+
+
 def test_bad_input_is_refused():
     t = _truth(10, 10)
     with pytest.raises(ValueError, match="do not match"):

@@ -129,6 +129,14 @@ def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[s
              f"Scene `{d.get('scene')}` with overrides `{json.dumps(d.get('overrides', {}), sort_keys=True)}`; "
              f"global seed {plan.global_seed}. {ok} of {n} samples written"
              + (f", {len(failed)} failed (see `manifest.csv`)." if failed else "."), ""]
+    if plan.jobs:
+        from ..config import load_scene
+        from ..quality import describe, preset_entry
+        spec = load_scene(plan.jobs[0].scene_path).with_overrides(d.get("overrides", {}))
+        r = spec.render
+        lines += [f"Render quality: {r.spp} spp, denoiser {r.denoise}"
+                  + (f" ({r.denoise_images} analyzer images, {r.denoise_quality})" if r.denoise != "off" else "")
+                  + f"; {describe(preset_entry(spec))} (each sidecar's `quality` and `denoise`).", ""]
     if plan.mode == "sweep":
         lines += [f"Objects x views x doses: {len(plan.objects)} x {len(d['views'])} ({', '.join(d['views'])}) x "
                   f"{len(d['doses_ml'])} doses {d['doses_ml']} ml (k = dose / 10 ml as in the real dataset, k = 0 clean "

@@ -65,14 +65,15 @@ def sensor_entry(spec, gain: float, render_px, mosaic_angles_deg=None) -> dict:
 
 def sample_sidecar(*, name: str, obj: str, shot, placed, kk: int, coeffs, seed: int, spp: int, variant: str,
                    camera: dict, sensor: dict, mesh_sha256: str, texture: dict, mask_fraction: float,
-                   images: np.ndarray, lighting_spectrum: dict, versions: dict, denoise: dict) -> dict:
+                   images: np.ndarray, lighting_spectrum: dict, versions: dict, denoise: dict,
+                   quality: dict | None = None) -> dict:
     """One sample's sidecar. ``shot``: the :class:`simscatter.simulate.Shot` (spec, material, view);
     ``placed``: its object in the tank; ``coeffs``: the medium of this sample (turbid or clean)."""
     spec = shot.spec
     mesh = placed.mesh
     return {
         "name": name, "object": obj, "view": shot.view, "dose_index": kk, "dose_ml": coeffs.dose_ml,
-        "seed": seed, "spp": spp, "variant": variant, "denoise": denoise,
+        "seed": seed, "spp": spp, "variant": variant, "quality": quality, "denoise": denoise,
         "scene": spec.to_dict(), "scene_file": Path(spec.source).name if spec.source else "",
         "material": shot.material.to_dict(),
         "medium": coeffs.to_dict(),
