@@ -27,12 +27,11 @@ A denoiser is biased. Its bias on S0, DoP and AoP, measured by ``python -m simsc
 """
 from __future__ import annotations
 
-import json
 from functools import cache
-from importlib import resources
 
 import numpy as np
 
+from ._paths import recorded
 from .polar import four_angles
 
 METHODS = ("off", "oidn")
@@ -113,12 +112,8 @@ def denoise_stokes(stokes: np.ndarray, method: str, images: str = "four", qualit
 
 @cache
 def measured_bias() -> dict | None:
-    """The bench's measurement of the denoiser's bias (None if it was never recorded)."""
-    path = resources.files("simscatter.render") / "data" / BIAS_FILE
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
+    """The bench's measurement of the denoiser's biases (None if it was never recorded)."""
+    return recorded(BIAS_FILE)
 
 
 def setting_label(spp: int, method: str, images: str, quality: str) -> str:

@@ -24,13 +24,12 @@ S2[, S3]) before the sensor model:
 """
 from __future__ import annotations
 
-import json
 from functools import cache
-from importlib import resources
 
 import numpy as np
 
 from . import polar
+from ._paths import recorded
 
 #: the reference DoP below which the AoP error is not counted [-]
 AOP_MIN_DOP = 0.05
@@ -100,11 +99,7 @@ RECORD_FILE = "quality.json"
 @cache
 def measured() -> dict | None:
     """The quality benchmark's record, None if it was never recorded."""
-    path = resources.files("simscatter.render") / "data" / RECORD_FILE
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
+    return recorded(RECORD_FILE)
 
 
 def preset_entry(spec) -> dict:
