@@ -35,7 +35,7 @@ MARGIN_X_PX, MARGIN_Y_PX = 32, 28
 PASS_DOSES_ML = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0)
 #: the test renders' seeds: every figure is their mean, with its standard error over them
 TEST_SEEDS = (77, 78)
-#: raw sample counts tried, and the denoiser variants applied to each: label -> (images, quality)
+#: the sample counts tried; each render is then taken as it is and through each denoiser variant
 SPPS = (1, 4, 16, 64, 256)
 #: (OIDN 2.5.1 on the CPU gives "balanced" the same output as "high", bit for bit: not listed)
 DENOISERS = ("off", "oidn four high", "oidn three high", "oidn three fast")
@@ -207,8 +207,8 @@ def capture_minutes(costs: dict, spp: int, den: str) -> float:
 
 
 def twin_hours(costs: dict, spp: int, den: str, object_views: int = 121, doses: int = 7) -> float:
-    """Hours of the full twin: per object-view a clean render, one pass over the turbid doses, the
-    fixed part per sample and the denoiser on every image."""
+    """Hours of the full twin: per object-view a clean render and one pass over the turbid doses; per
+    sample half the fixed part of a (two-sample) capture and one denoiser call."""
     scale = spp / costs["spp_probe"]
     per_view = (costs["clean_s"] + costs["pass_s"]) * scale + doses * costs["fixed_s"] / 2
     if den != "off":

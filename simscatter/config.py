@@ -125,7 +125,7 @@ class CameraSpec:
 
 #: ``render.quality``: what each preset sets when the scene does not set the key itself
 #: (docs/quality.md; chosen from ``python -m simscatter.bench --quality``, BENCHMARKS.md "Quality").
-#: "reference": unbiased, never denoised (validate, the oracle's truth); "dataset": the least time
+#: "reference": unbiased, never denoised (validate and calibrate use it); "dataset": the least time
 #: that meets the dataset bar at every dose; "preview": a few seconds, at a quarter of the size.
 #: "custom": the preset sets nothing (the scene gives ``render.spp``; no denoiser unless it asks)
 QUALITY_PRESETS = {
@@ -145,11 +145,11 @@ class RenderSpec:
     max_depth: int = spec_field(-1, 100000)  # -1 = unlimited (Russian roulette ends paths)
     sampler: str = spec_field(choices=("stratified", "independent", "ldsampler", "multijitter"))
     spp: int = spec_field(1, 1 << 20, default=64)   # samples per pixel (the preset's when left out)
-    # "tank": simscatter_tank (render/tank.py: spectral MIS, next-event estimation through the
-    # walls); "volpath": Mitsuba's volpath, the reference it is tested against
     # the quality preset (QUALITY_PRESETS): it fills spp, denoise and the denoiser's options (and the
     # preview's size) where the scene leaves them out; keys the scene sets win over it
     quality: str = spec_field(choices=tuple(QUALITY_PRESETS), default=DEFAULT_QUALITY)
+    # "tank": simscatter_tank (render/tank.py: spectral MIS, next-event estimation through the
+    # walls); "volpath": Mitsuba's volpath, the reference it is tested against
     integrator: str = spec_field(choices=("tank", "volpath"), default="tank")
     # "oidn": Intel Open Image Denoise before the sensor model (simscatter/denoise.py; biased: its
     # measured errors go into the sidecar); "off": the renders as they are

@@ -48,8 +48,8 @@ def _oidn():
 
 #: which analyzer images go through the denoiser: "four" (0/45/90/135 deg, one call each, the
 #: camera's own angles) or "three" (0/60/120 deg, non-negative, which fix S0-S2 exactly, as the
-#: three channels of one colour call: 4x faster, but its DoP error is up to 2x the four's,
-#: BENCHMARKS.md "Quality")
+#: three channels of one colour call: 3.8x faster, but with 1.3-2.3x the four's DoP error on the
+#: backdrop, BENCHMARKS.md "Quality")
 IMAGES = ("four", "three")
 #: OIDN's quality modes (its RT filter's ``quality``)
 QUALITIES = ("high", "balanced", "fast")

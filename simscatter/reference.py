@@ -9,8 +9,8 @@ and the camera are unchanged). Turbid doses come from one dose-series pass, clea
 its own render (docs/dose-series.md). Stored: S0..S3 before the sensor model, per dose and half,
 the object mask of the window (traced ground truth), and how it was made.
 
-``python -m simscatter.bench --quality-reference`` renders them (hours on 2 cores at the shipped
-sample counts); ``render/data/reference_<window>.npz`` ship with the package.
+``python -m simscatter.bench --quality-reference`` renders them (15-17 CPU minutes per window at the
+shipped 2 x 10,000 spp); ``render/data/reference_<window>.npz`` ship with the package.
 """
 from __future__ import annotations
 
@@ -147,11 +147,10 @@ def spec_of(win: Window):
 
 def render_window(win: Window, spp: int, seed: int, doses_ml=DOSES_ML, extra_overrides: dict | None = None,
                   x_px: int | None = None, y_px: int | None = None, w_px: int = WINDOW_W_PX,
-                  h_px: int = WINDOW_H_PX, denoise=None) -> tuple[np.ndarray, float]:
-    """(doses, h, w, 4) S0..S3 of the window at ``spp`` with ``seed`` and the CPU seconds it took:
-    clean water on its own, the turbid doses in one pass. ``extra_overrides``: scene keys on top
-    (e.g. the preview's size, which scales the crop); ``denoise``: a function applied to each
-    dose's Stokes image before cropping when the crop was rendered with a margin."""
+                  h_px: int = WINDOW_H_PX) -> tuple[np.ndarray, float]:
+    """(doses, h, w, 4) S0..S3 of a crop at ``spp`` with ``seed`` and the CPU seconds it took: clean
+    water on its own, the turbid doses in one pass. The crop is the window unless (x, y, w, h) [px
+    of the rendered frame] say otherwise; ``extra_overrides``: scene keys on top (the preview's size)."""
     from .materials import load_material
     from .simulate import Shot, backend
     backend()
