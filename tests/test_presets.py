@@ -78,3 +78,16 @@ def test_the_sidecar_names_the_preset_and_what_was_set_over_it(variant, quick_sp
     assert q["measured"] is None and cap.metadata["denoise"]["method"] == QUALITY_PRESETS["dataset"]["denoise"]
     assert cap.metadata["spp"] == QUALITY_PRESETS["dataset"]["spp"]
     assert "set over it" in describe(q)
+
+
+def test_a_sweep_names_its_quality_in_the_readme_and_every_sidecar(cli, default_scene, tmp_path):
+    import json
+    out = tmp_path / "s"
+    r = cli(["sweep", "--scene", default_scene, "--objects", "sphere", "--views", "front", "--doses", "0,30",
+             "--width", "24", "--height", "20", "--spp", "4", "--out", out])
+    assert r.exit_code == 0, r.output
+    readme = (out / "README.md").read_text()
+    assert "Render quality: 4 spp, denoiser oidn (four analyzer images, high); quality dataset, with " in readme
+    for p in (out / "MuS-Polar3D_Mat").glob("*.json"):
+        q = json.loads(p.read_text())["quality"]
+        assert q["preset"] == "dataset" and q["overridden"]["render.spp"] == 4 and q["measured"] is None
