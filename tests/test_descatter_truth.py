@@ -44,3 +44,22 @@ def test_backscatter_truth_matches_the_sample_off_the_object(variant, quick_spec
     assert np.median(tr.t_object[mask] / tr.t[mask]) > 1.1 and np.median(tr.t_object[mask]) < 1.0
     L = sample.ground_truth.water_path_m[mask]
     assert L.min() > 0.05
+
+
+def test_under_a_denoiser_the_truth_renders_are_denoised_like_the_sample(variant, quick_spec):
+    """render.denoise on: B (and t_object) come from the same renders through the same denoiser, so
+    B matches the denoised sample off the object closer than the undenoised B matches it, and is smoother."""
+    from simscatter.capture import capture
+    from simscatter.materials import load_material
+    mat = load_material("resin")
+    spec = quick_spec.with_overrides({"render.spp": 4, "render.denoise": "oidn"})
+    sample, _ = capture(spec, mat, "front", 60.0, k=6, seed=3, clean_reference=False)
+    gain = sample.metadata["sensor"]["gain_per_radiance"]
+    den = compute_truth(spec, mat, "front", 60.0, seed=3, spp=4, gain=gain)
+    raw = compute_truth(spec.with_overrides({"render.denoise": "off"}), mat, "front", 60.0, seed=3, spp=4, gain=gain)
+    off = ~den.mask
+    img = sample.images.astype(np.float64)
+    err = lambda b: np.sqrt(np.mean((b[off] - img[off]) ** 2))
+    assert err(den.B) < 0.5 * err(raw.B)
+    rough = lambda b: np.abs(np.diff(b[..., 0], axis=1)).mean()
+    assert rough(den.B) < 0.5 * rough(raw.B)

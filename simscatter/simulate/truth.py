@@ -33,18 +33,23 @@ def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: 
     """t and B of the sample ``capture(spec, material, view, dose_ml, seed=seed, spp=spp)`` whose
     images used ``gain`` (the sidecar's ``sensor.gain_per_radiance``). Three renders: B, and the
     emitting object in turbid and clean water for ``t_object``."""
+    from ..denoise import denoise_stokes
     from ..render.sensor import scene_response
+    r = spec.render
+
+    def denoised(stokes):   # as the sample was (render.denoise): the oracle must not be noisier than it
+        return denoise_stokes(stokes, r.denoise, r.denoise_images, r.denoise_quality)
     shot = Shot(spec, material, view, dose_ml)
     black = absorber(material)
     scene = shot.scene(material=black, albedo=False, spp=spp)
-    stokes = shot.render(scene, seed, shot.sample_count(scene))
+    stokes = denoised(shot.render(scene, seed, shot.sample_count(scene)))
     gt = shot.trace(scene)
     del scene
     b, _ = develop(spec.with_overrides({"camera.noise": "off"}), stokes, gain, None)
     emitted = []
     for clean in (False, True):
         sc = shot.scene(clean=clean, material=black, albedo=False, emitter=UNIT_GLOW, lights=False, spp=spp)
-        s0 = shot.render(sc, seed, shot.sample_count(sc))[..., 0]
+        s0 = denoised(shot.render(sc, seed, shot.sample_count(sc)))[..., 0]
         del sc
         emitted.append(to_output_size(spec, s0))
     e_turbid, e_clean = emitted

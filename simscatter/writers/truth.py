@@ -26,6 +26,11 @@ Image model (Schechner & Karpel 2005): I_t = J_t t + B_t per polarizer angle t.
   30 ml, 1.5x at 60 ml in the default rig): the oracle divides by t_object. What it cannot undo is
   the dimmer light *reaching* the object through the emulsion.
 
+Under a denoising quality preset (``render.denoise``) the renders behind B and t_object go through
+the same denoiser as the sample: at 16 spp undenoised maps left the oracle's restore below the raw
+image (in-mask PSNR 15.8 dB against raw 19.5 dB, vase at 256x214, 30 and 60 ml); denoised, 23.7 dB.
+They then carry the denoiser's bias (BENCHMARKS.md, "Quality").
+
 Stored per sample as ``MuS-Polar3D_Truth/<name>.npz`` (t, t_clean, B, mask: float32/bool), next to
 the dataset's folders so the authors' loaders never see it; written atomically and byte-identically
 (fixed zip timestamps).
