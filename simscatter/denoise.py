@@ -32,7 +32,7 @@ from functools import cache
 import numpy as np
 
 from ._paths import recorded
-from .polar import four_angles
+from .polar import analyzer_images, four_angles
 
 METHODS = ("off", "oidn")
 BIAS_FILE = "denoise_bias.json"
@@ -53,20 +53,15 @@ def _oidn():
 IMAGES = ("four", "three")
 #: OIDN's quality modes (its RT filter's ``quality``)
 QUALITIES = ("high", "balanced", "fast")
-_C, _S = np.cos(np.radians(120.0)), np.sin(np.radians(120.0))
-
-
-def _analyzers3(stokes: np.ndarray) -> np.ndarray:
-    """(h, w, 3) ideal analyzer images at 0, 60 and 120 deg: I = (S0 + S1 cos 2t + S2 sin 2t) / 2."""
-    s0, s1, s2 = stokes[..., 0], stokes[..., 1], stokes[..., 2]
-    return 0.5 * np.stack([s0 + s1, s0 + _C * s1 + _S * s2, s0 + _C * s1 - _S * s2], axis=-1)
+#: the "three" images' analyzer angles [deg]
+THREE_ANGLES_DEG = (0, 60, 120)
 
 
 def _from_analyzers3(i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """S0, S1, S2 from the 0/60/120 deg images (the inverse of :func:`_analyzers3`)."""
+    """S0, S1, S2 from the 0/60/120 deg images (the inverse of ``analyzer_images`` at those angles)."""
     s0 = (2.0 / 3.0) * i.sum(axis=-1)
     s1 = (2.0 / 3.0) * (2.0 * i[..., 0] - i[..., 1] - i[..., 2])
-    s2 = (i[..., 1] - i[..., 2]) / _S
+    s2 = (i[..., 1] - i[..., 2]) / np.sin(np.radians(120.0))
     return s0, s1, s2
 
 
@@ -89,7 +84,7 @@ def denoise_stokes(stokes: np.ndarray, method: str, images: str = "four", qualit
     oidn = _oidn()
     result = stokes.copy()
     if images == "three":
-        rgb = np.ascontiguousarray(np.maximum(_analyzers3(stokes), 0.0), dtype=np.float32)
+        rgb = np.ascontiguousarray(np.maximum(analyzer_images(stokes, THREE_ANGLES_DEG), 0.0), dtype=np.float32)
         den = np.maximum(np.asarray(oidn.denoise(rgb, hdr=True, quality=quality), dtype=np.float64), 0.0)
         s0, s1, s2 = _from_analyzers3(den)
     else:

@@ -12,11 +12,16 @@ import numpy as np
 ANGLES_DEG = (0, 45, 90, 135)
 
 
+def analyzer_images(stokes: np.ndarray, angles_deg) -> np.ndarray:
+    """(..., >=3) S0, S1, S2 -> (..., n) the ideal analyzer images I_t at the n ``angles_deg``."""
+    s0, s1, s2 = stokes[..., 0], stokes[..., 1], stokes[..., 2]
+    t = np.radians(np.asarray(angles_deg, float))
+    return 0.5 * (s0[..., None] + s1[..., None] * np.cos(2 * t) + s2[..., None] * np.sin(2 * t))
+
+
 def four_angles(stokes: np.ndarray) -> np.ndarray:
     """(..., >=3) S0, S1, S2 -> (..., 4) I0, I45, I90, I135."""
-    s0, s1, s2 = stokes[..., 0], stokes[..., 1], stokes[..., 2]
-    t = np.radians(ANGLES_DEG)
-    return 0.5 * (s0[..., None] + s1[..., None] * np.cos(2 * t) + s2[..., None] * np.sin(2 * t))
+    return analyzer_images(stokes, ANGLES_DEG)
 
 
 def stokes_from_images(images: np.ndarray) -> np.ndarray:

@@ -83,7 +83,11 @@ def test_unknown_method_is_refused():
 def test_three_analyzers_fix_s0_s2_exactly_and_are_non_negative():
     """Malus at 0/60/120 deg and back: the identity on S0..S2; every physical vector (DoP <= 1)
     gives non-negative images, and a fully polarized one a zero where the analyzer crosses it."""
-    from simscatter.denoise import _analyzers3, _from_analyzers3
+    from simscatter.denoise import THREE_ANGLES_DEG, _from_analyzers3
+    from simscatter.polar import analyzer_images
+
+    def _analyzers3(s):
+        return analyzer_images(s, THREE_ANGLES_DEG)
     rng = np.random.default_rng(4)
     s0 = rng.uniform(0.1, 2.0, 500)
     dop, psi = rng.uniform(0, 1, 500), rng.uniform(0, np.pi, 500)
