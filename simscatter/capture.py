@@ -18,7 +18,7 @@ import numpy as np
 
 from . import camera, texture
 from .config import SceneSpec, SpecError
-from .denoise import denoise_stokes, sidecar_entry as denoise_entry
+from .denoise import denoise_as, sidecar_entry as denoise_entry
 from .materials import MaterialSpec
 from .quality import preset_entry as quality_entry
 from .medium import MediumCoefficients
@@ -229,10 +229,9 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
     if spec.render.denoise != "off":
         note(f"denoising ({spec.render.denoise})")
         with _stage(t, "denoise"):
-            r = spec.render
-            stokes_all = np.stack([denoise_stokes(s, r.denoise, r.denoise_images, r.denoise_quality) for s in stokes_all])
+            stokes_all = np.stack([denoise_as(s, spec.render) for s in stokes_all])
             if clean_stokes is not None:
-                clean_stokes = denoise_stokes(clean_stokes, r.denoise, r.denoise_images, r.denoise_quality)
+                clean_stokes = denoise_as(clean_stokes, spec.render)
     gain = exposure_gain(spec, stokes_all[0], clean_stokes, reference)
     images, raw, clean_images, clean_raw = develop_images(spec, stokes_all[0], clean_stokes, gain, seed, ks[0], reference)
     developed = [(images, raw)] + [develop(spec, st, gain, [seed, k, 1]) for st, k in zip(stokes_all[1:], ks[1:])]
@@ -242,8 +241,7 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
     common = dict(obj=obj, shot=shot, placed=placed, seed=seed, spp=eff_spp, variant=info.variant,
                   camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
                   texture=texture_meta, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info),
-                  denoise=denoise_entry(spec.render.denoise, spec.render.denoise_images, spec.render.denoise_quality,
-                                        eff_spp),
+                  denoise=denoise_entry(spec.render, eff_spp),
                   quality=quality_entry(spec))
 
     def meta(name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:

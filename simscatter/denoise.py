@@ -105,6 +105,12 @@ def denoise_stokes(stokes: np.ndarray, method: str, images: str = "four", qualit
     return result
 
 
+def denoise_as(stokes: np.ndarray, render) -> np.ndarray:
+    """``stokes`` through the denoiser a scene's ``render`` section asks for (``denoise``,
+    ``denoise_images``, ``denoise_quality``): the one call a capture and its truth renders share."""
+    return denoise_stokes(stokes, render.denoise, render.denoise_images, render.denoise_quality)
+
+
 @cache
 def measured_bias() -> dict | None:
     """The bench's measurement of the denoiser's biases (None if it was never recorded)."""
@@ -116,16 +122,17 @@ def setting_label(spp: int, method: str, images: str, quality: str) -> str:
     return f"{spp} spp, off" if method == "off" else f"{spp} spp, {method} {images} {quality}"
 
 
-def sidecar_entry(method: str, images: str = "four", quality: str = "high", spp: int | None = None) -> dict:
-    """The sidecar's ``denoise``: what was applied and the biases the quality benchmark measured
-    for this setting (None where it was not measured at this sample count)."""
+def sidecar_entry(render, spp: int) -> dict:
+    """The sidecar's ``denoise`` for a scene's ``render`` section at ``spp``: what was applied and the
+    biases the quality benchmark measured for this setting (None where it was not measured)."""
+    method, images, quality = render.denoise, render.denoise_images, render.denoise_quality
     if method == "off":
         return {"method": "off"}
     from importlib.metadata import version
     from pyoidn.version import oidn_version
     measured = measured_bias()
-    label = setting_label(spp, method, images, quality) if spp is not None else None
-    bias = (measured or {}).get("settings", {}).get(label) if label else None
+    label = setting_label(spp, method, images, quality)
+    bias = (measured or {}).get("settings", {}).get(label)
     what = ("the 0/60/120 deg analyzer images of each render as one colour image" if images == "three"
             else "the four 0/45/90/135 deg analyzer images of each render, one call each")
     return {"method": method, "library": f"Intel Open Image Denoise {oidn_version} (pyoidn {version('pyoidn')})",
