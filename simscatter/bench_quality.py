@@ -154,22 +154,12 @@ def _full_size_costs(spp_probe: int, log) -> dict:
     seconds per full-size render for each variant: {"clean_s", "turbid_s", "pass_s", "fixed_s",
     "denoise_s": {label: s}}; render seconds scale with spp, the rest does not."""
     from ._paths import data_dir
-    from .capture import capture
-    from .config import load_scene
+    from .config import load_scene, plain_render
     from .materials import load_material
     from .simulate import Shot
-    from .writers.mus_polar3d import write_samples
-    spec = load_scene(data_dir("scenes") / f"{R.SCENE}.toml").with_overrides(
-        {"render.quality": "custom", "render.spp": spp_probe, "render.denoise": "off"})
+    spec = load_scene(data_dir("scenes") / f"{R.SCENE}.toml").with_overrides(plain_render(spp_probe))
     material = load_material(spec.object.material)
-    capture(spec.with_overrides({"render.spp": 1}), material, "front", 30.0, k=3, seed=1)  # warm-up
-    t0 = time.perf_counter()
-    sample, clean = capture(spec, material, "front", 30.0, k=3, seed=1)
-    with tempfile.TemporaryDirectory() as tmp:
-        t1 = time.perf_counter()
-        write_samples(tmp, [clean, sample])
-        write_s = time.perf_counter() - t1
-    total = time.perf_counter() - t0
+    sample, total, write_s = _timed_capture(spec, material, warm=spec.with_overrides({"render.spp": 1}))
     t = sample.timings_s
     out = {"spp_probe": spp_probe, "clean_s": t["clean_render"], "turbid_s": t["stokes_render"]}
     out["fixed_s"] = total - out["clean_s"] - out["turbid_s"]
@@ -195,6 +185,21 @@ def _full_size_costs(spp_probe: int, log) -> dict:
         out["denoise_s"][den] = time.perf_counter() - t3
     log("  denoiser per full-size render: " + ", ".join(f"{k} {v:.1f} s" for k, v in out["denoise_s"].items()))
     return out
+
+
+def _timed_capture(spec, material, warm=None):
+    """A 30 ml capture with its clean reference, written to a temporary folder, after a warm-up
+    capture of ``warm`` (default ``spec``): (the sample, its seconds in all, the writing's seconds)."""
+    from .capture import capture
+    from .writers.mus_polar3d import write_samples
+    capture(warm or spec, material, "front", 30.0, k=3, seed=1)
+    t0 = time.perf_counter()
+    sample, clean = capture(spec, material, "front", 30.0, k=3, seed=2)
+    with tempfile.TemporaryDirectory() as tmp:
+        t1 = time.perf_counter()
+        write_samples(tmp, [clean, sample])
+        write_s = time.perf_counter() - t1
+    return sample, time.perf_counter() - t0, write_s
 
 
 def capture_minutes(costs: dict, spp: int, den: str) -> float:
@@ -320,17 +325,9 @@ def run(args, log=print) -> dict:
 
 def _preview_minutes(base, log) -> float:
     """Minutes of one preview capture (its own frame, clean + 30 ml + the rest), measured warm."""
-    from .capture import capture
     from .materials import load_material
-    from .writers.mus_polar3d import write_samples
     spec = base.with_overrides({"render.quality": "preview"})
-    material = load_material(spec.object.material)
-    capture(spec, material, "front", 30.0, k=3, seed=1)
-    t0 = time.perf_counter()
-    sample, clean = capture(spec, material, "front", 30.0, k=3, seed=2)
-    with tempfile.TemporaryDirectory() as tmp:
-        write_samples(tmp, [clean, sample])
-    s = time.perf_counter() - t0
+    _, s, _ = _timed_capture(spec, load_material(spec.object.material))
     log(f"  preview capture ({spec.width_px}x{spec.height_px}): {s:.1f} s")
     return s / 60.0
 
