@@ -18,11 +18,11 @@ import numpy as np
 
 from . import camera, texture
 from .config import SceneSpec, SpecError
-from .denoise import denoise_as, sidecar_entry as denoise_entry
+from .denoise import sidecar_entry as denoise_entry
 from .materials import MaterialSpec
 from .quality import preset_entry as quality_entry
 from .medium import MediumCoefficients
-from .simulate import GroundTruth, Shot, backend, develop, scene_response
+from .simulate import GroundTruth, Shot, backend, develop, rendered_spec, scene_response
 from .simulate.shot import LUMINANCE
 from .writers import sidecar
 
@@ -109,15 +109,25 @@ def measure_texture(shot: Shot, gt: GroundTruth) -> dict:
     return sidecar.texture_entry(shot.spec, lbp)
 
 
+def frame_clean_stokes(shot: Shot, seed: int, spp: int) -> np.ndarray:
+    """The whole frame's clean render of a cropped shot, denoised as the capture is: what sets the
+    frame's auto exposure (a crop's gain is the frame's, never the window's own)."""
+    frame = Shot(shot.spec.with_overrides({"render.crop_px": [0, 0, 0, 0]}), shot.material, shot.view, shot.dose_ml)
+    return frame.denoise(render_clean(frame, seed, spp))
+
+
 def exposure_gain(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray | None,
-                  reference: Capture | None) -> float:
+                  reference: Capture | None, frame_clean=None) -> float:
     """Stage: the gain per unit radiance. Fixed, or the clean capture's (auto exposure: set once in
-    clean water and kept while the emulsion goes in)."""
+    clean water and kept while the emulsion goes in); for a crop, that of the whole frame's clean
+    capture (``frame_clean()`` renders it)."""
     if reference is not None:
         return reference.metadata["sensor"]["gain_per_radiance"]
     if spec.camera.exposure != "auto":
         return spec.camera.exposure_gain
     ref = clean_stokes if clean_stokes is not None else stokes
+    if spec.crop is not None:
+        ref = frame_clean()
     try:
         return camera.auto_gain(camera.analyzer_images(ref, spec.camera.extinction_ratio))
     except ValueError as exc:
@@ -140,7 +150,7 @@ def develop_images(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray
 def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, *,
             k: int, seed: int, label: str | None = None, spp: int | None = None,
             clean_reference: bool = True, reference: Capture | None = None,
-            progress=None) -> tuple[Capture, Capture | None]:
+            progress=None, crop_placement: dict | None = None) -> tuple[Capture, Capture | None]:
     """Render one sample and its clean reference. Returns (sample, clean) where ``clean`` is None
     when the dose itself is 0 (the sample is its own clean reference) or ``clean_reference`` is False
     (then the sample's CleanWater holds its own images: benchmarks only).
@@ -153,7 +163,8 @@ def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, 
     ``seed``: the render seed of both renders; the sensor noise is seeded from (seed, k, 1).
     ``progress``: a :class:`simscatter.progress.Progress` told when each stage starts (stderr only)."""
     samples, ref = capture_series(spec, material, view, [dose_ml], ks=[k], seed=seed, label=label, spp=spp,
-                                  clean_reference=clean_reference, reference=reference, progress=progress)
+                                  clean_reference=clean_reference, reference=reference, progress=progress,
+                                  crop_placement=crop_placement)
     return samples[0], ref
 
 
@@ -181,11 +192,12 @@ SERIES_NOTE = ("these doses were rendered from one set of paths (simscatter_tank
 def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml, *,
                    ks, seed: int, label: str | None = None, spp: int | None = None,
                    clean_reference: bool = True, reference: Capture | None = None,
-                   progress=None) -> tuple[list[Capture], Capture | None]:
+                   progress=None, crop_placement: dict | None = None) -> tuple[list[Capture], Capture | None]:
     """Render the samples of several doses [ml] (named by ``ks``) of one object-view from ONE set of
     paths, and their clean reference: (samples in the order of ``doses_ml``, clean or None, as
     :func:`capture`). One dose renders exactly as :func:`capture` always has; several must share a
-    phase matrix (:func:`passes`) and be turbid, and their sidecars say so (``series_pass``)."""
+    phase matrix (:func:`passes`) and be turbid, and their sidecars say so (``series_pass``).
+    ``crop_placement``: how the spec's crop (``render.crop_px``) was placed (the sidecar's ``crop``)."""
     t = dict.fromkeys(("scene_build", "clean_render", "stokes_render", "ground_truth"), 0.0)
     note = progress.note if progress is not None else _no_note
     doses = [float(d) for d in doses_ml]
@@ -205,8 +217,8 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
         obj = object_name(label or placed.label)
         mediums = [shot.medium] + [Shot(spec, material, view, d).medium for d in doses[1:]]
         spp = spp or spec.render.spp
-        render_spec = shot.render_spec
-    size = f"{render_spec.width_px}x{render_spec.height_px} px, {spp} spp"
+        render_spec = rendered_spec(spec)   # the window's render size (a denoiser margin aside)
+    size = "{}x{} px, {} spp".format(*render_spec.image_size_px, spp)
     clean_stokes = None
     with _stage(t, "clean_render"):
         if doses[0] > 0 and clean_reference and reference is None:
@@ -229,20 +241,21 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
     if spec.render.denoise != "off":
         note(f"denoising ({spec.render.denoise})")
         with _stage(t, "denoise"):
-            stokes_all = np.stack([denoise_as(s, spec.render) for s in stokes_all])
+            stokes_all = np.stack([shot.denoise(s) for s in stokes_all])
             if clean_stokes is not None:
-                clean_stokes = denoise_as(clean_stokes, spec.render)
-    gain = exposure_gain(spec, stokes_all[0], clean_stokes, reference)
+                clean_stokes = shot.denoise(clean_stokes)
+    gain = exposure_gain(spec, stokes_all[0], clean_stokes, reference,
+                         frame_clean=lambda: frame_clean_stokes(shot, seed, spp))
     images, raw, clean_images, clean_raw = develop_images(spec, stokes_all[0], clean_stokes, gain, seed, ks[0], reference)
     developed = [(images, raw)] + [develop(spec, st, gain, [seed, k, 1]) for st, k in zip(stokes_all[1:], ks[1:])]
 
-    sensor = sidecar.sensor_entry(spec, gain, (render_spec.width_px, render_spec.height_px),
+    sensor = sidecar.sensor_entry(spec, gain, render_spec.image_size_px,
                                   camera.MOSAIC_ANGLES_DEG if developed[0][1] is not None else None)
     common = dict(obj=obj, shot=shot, placed=placed, seed=seed, spp=eff_spp, variant=info.variant,
                   camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
                   texture=texture_meta, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info),
                   denoise=denoise_entry(spec.render, eff_spp),
-                  quality=quality_entry(spec))
+                  quality=quality_entry(spec), crop=sidecar.crop_entry(spec, crop_placement, shot.margin_px))
 
     def meta(name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
         return sidecar.sample_sidecar(name=name, kk=kk, coeffs=coeffs, images=imgs,

@@ -24,6 +24,22 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
 SCALAR_MIE_SLOWDOWN = 80
 
 
+CROP_HELP = ("render a window of the frame only, at its full pixel pitch: WIDTH or WIDTHxHEIGHT [px] (256: "
+             "256x256), placed around the object from the seed so that more than half of it is object pixels")
+
+
+def _parse_crop(text: str) -> tuple[int, int]:
+    """``--crop``: "256" (square) or "256x320" (width x height) [px]."""
+    parts = text.lower().split("x")
+    try:
+        vals = [int(p) for p in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (1, 2) or min(vals, default=0) < 1:
+        raise SpecError(f"--crop = {text!r} must be a size in pixels >= 1: WIDTH or WIDTHxHEIGHT, e.g. 256 or 256x320")
+    return (vals[0], vals[-1])
+
+
 def _fail(msg: str) -> None:
     click.echo(f"simscatter: error: {msg}", err=True)
     sys.exit(EXIT_BAD_INPUT)
@@ -116,6 +132,7 @@ def _positive_int(name: str, value: int | None) -> None:
 @click.option("--width", type=int, help="image width [px] (default: sensor width / 2)")
 @click.option("--height", type=int, help="image height [px] (default: sensor height / 2)")
 @click.option("--seed", type=int, help="random seed (stored with the sample)")
+@click.option("--crop", "crop_text", help=CROP_HELP)
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output folder")
 @click.option("--exr", is_flag=True, help="also write MuS-Polar3D_EXR/<name>.exr: Stokes S0-S3 before the sensor "
                                           "model, depth and normals (linear float32)")
@@ -124,8 +141,8 @@ def _positive_int(name: str, value: int | None) -> None:
 @click.option("--sheet", is_flag=True, help="also write OUT/<sample>_sheet.png: the four angles, DoP and AoP, turbid "
                                             "and clean, the normal map and the mask")
 @bad_input_is_exit_2
-def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, width, height, seed, out_dir, exr,
-           separate, sheet) -> None:
+def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, width, height, seed, crop_text,
+           out_dir, exr, separate, sheet) -> None:
     """Render one sample (and its clean-water reference) in the MuS-Polar3D layout; several doses
     of the same object-view render in one pass (one sample each, the clean reference once)."""
     import time
@@ -166,12 +183,25 @@ def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, 
     if len(set(ks.values())) != len(ks):
         raise SpecError(f"--dose-ml {dose_text}: two doses would get the same name")
     out = Path(out_dir)
+    t0 = time.perf_counter()
+    placement = None
+    if crop_text is not None:   # placed before anything is written: an object too small for it is bad input
+        from .capture import object_name
+        from .simulate import Shot
+        from .simulate.crop import check_size, place_window
+        size = check_size(spec, _parse_crop(crop_text))
+        shot = Shot(spec, mat, view)
+        key = f"{object_name(label or shot.placed.label)}_{view}"
+        win = place_window(shot, size, spec.render.seed, key)
+        del shot
+        spec = spec.with_overrides({"render.crop_px": win.crop_px})
+        placement = win.to_dict()
 
     from .progress import Progress
     n_write = len(set(doses) | {0.0})
-    if n_write * MAT_BYTES_PER_PX * spec.width_px * spec.height_px > 100e6:  # a full-size render: say what lands
-        click.echo(f"simscatter: {size_line(n_write, spec.width_px, spec.height_px, spec.render.spp)}", err=True)
-    t0 = time.perf_counter()
+    img_w, img_h = spec.image_size_px
+    if n_write * MAT_BYTES_PER_PX * img_w * img_h > 100e6:  # a full-size render: say what lands
+        click.echo(f"simscatter: {size_line(n_write, img_w, img_h, spec.render.spp)}", err=True)
     with writing(out):  # the folder's lock (a sweep writing there refuses this); bad input leaves no folder
         refuse_other_kind(out, "render")
         prog = Progress("render")
@@ -181,7 +211,7 @@ def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, 
         samples, clean = [], None
         for group in groups:   # the first pass renders the clean reference, the others reuse it
             caps, ref = capture_series(spec, mat, view, group, ks=[ks[d] for d in group], seed=seed_, label=label,
-                                       reference=clean, progress=prog)
+                                       reference=clean, progress=prog, crop_placement=placement)
             clean = clean or ref
             samples += caps
         if separate:
@@ -200,15 +230,17 @@ def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, 
             for sample in samples:
                 written.append(contact_sheet.write(
                     out / f"{sample.name}_sheet.png", sample, clean or sample,
-                    f"{sample.name}: {spec.width_px}x{spec.height_px}, {sample.metadata['spp']} spp, "
+                    f"{sample.name}: {img_w}x{img_h}, {sample.metadata['spp']} spp, "
                     f"render.quality = {spec.render.quality}, denoise {spec.render.denoise}, seed {seed_}"))
     for p in written:
         click.echo(str(p))
     for sample in samples:
         tm = sample.timings_s
         shared = sample.metadata.get("series_pass")
-        click.echo(f"{sample.name}: {spec.width_px}x{spec.height_px}, {sample.metadata['spp']} spp, "
-                   f"dose {sample.metadata['dose_ml']:g} ml, mask {sample.metadata['mask_fraction']:.1%} of the frame; "
+        where = (f"the {img_w}x{img_h} crop at ({spec.crop[0]}, {spec.crop[1]}) of the {spec.width_px}x{spec.height_px} "
+                 "frame" if spec.crop else "the frame")
+        click.echo(f"{sample.name}: {img_w}x{img_h}, {sample.metadata['spp']} spp, "
+                   f"dose {sample.metadata['dose_ml']:g} ml, mask {sample.metadata['mask_fraction']:.1%} of {where}; "
                    + (f"one pass with {', '.join(f'{d:g}' for d in shared['doses_ml'])} ml; " if shared else "")
                    + f"build {tm['scene_build']:.2f} s, render {tm['stokes_render']:.2f} s + clean {tm['clean_render']:.2f} s, "
                    f"ground truth {tm['ground_truth']:.2f} s, write {t_write:.2f} s, total {time.perf_counter() - t0:.2f} s")
@@ -316,10 +348,12 @@ def _plot_medium(path: Path, rows, fit) -> None:
 @click.option("--dataset", "dataset_dir", required=True, help="folder in the MuS-Polar3D layout (MuS-Polar3D_Mat/...)")
 @click.option("--method", "method_names", multiple=True,
               help="descattering method: a built-in (identity, dcp, retinex, schechner_karpel, oracle), "
+                   "learned:WEIGHTS.pt (a network of python -m simscatter.learn train, run in-process), "
                    "module:function, or a shell command with {input} and {output} (.npy files); repeatable; "
                    "default: every built-in")
 @click.option("--normals", "predictor_names", multiple=True,
-              help="normal predictor: 'sfp' (physics shape from polarization), module:function or a shell "
+              help="normal predictor: 'sfp' (physics shape from polarization), learned:WEIGHTS.pt (normal "
+                   "weights of python -m simscatter.learn train), module:function or a shell "
                    "command (writes (H, W, 3) normals); repeatable; default: sfp; 'none' to skip")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="report folder")
 @click.option("--make-truth", is_flag=True, help="first compute missing MuS-Polar3D_Truth/<name>.npz from the sidecars "
@@ -328,7 +362,7 @@ def _plot_medium(path: Path, rows, fit) -> None:
 @click.option("--heatmaps", type=int, default=2, show_default=True, help="error heat maps for this many object-views")
 @click.option("--timeout", "timeout_s", type=float, default=600.0, show_default=True,
               help="seconds one method or predictor may take on one sample (user methods run in their own "
-                   "process group, killed when it runs out)")
+                   "process group, killed when it runs out; learned: networks run in-process, without it)")
 @bad_input_is_exit_2
 def evaluate(dataset_dir, method_names, predictor_names, out_dir, make_truth, enhance, heatmaps, timeout_s) -> None:
     """Score descattering methods and normal predictors against the dataset's ground truth."""
@@ -448,6 +482,7 @@ _sweep_common = [
     click.option("--split", "split_text", default="8:1:1", show_default=True, help="train:val:test ratios, by object"),
     click.option("--truth", is_flag=True, help="also write MuS-Polar3D_Truth/<name>.npz for the evaluation's oracle "
                                                 "(three more renders per turbid sample)"),
+    click.option("--crop", "crop_text", help=CROP_HELP + "; one window per object-view"),
 ]
 
 
@@ -471,7 +506,7 @@ def _with_common(fn):
                                                "(I_diffuse_render, I_specular_render; 3 more renders each)")
 @bad_input_is_exit_2
 def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, quality, spp, width, height, seed,
-          split_text, truth, views, doses_text, independent_doses, doses_per_pass, exr, separate) -> None:
+          split_text, truth, crop_text, views, doses_text, independent_doses, doses_per_pass, exr, separate) -> None:
     """Every object x view x dose in the MuS-Polar3D layout, with split lists, manifest and README.
     Resumable: rerun the same command to finish an interrupted run. Exit 1 if some samples failed."""
     from .config import load_scene
@@ -486,15 +521,16 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
             raise SpecError(f"--doses = {doses_text!r} must start at 0 (k = 0 is clean water) and increase")
         ovr["medium.dose_levels_ml"] = dl
     ratios = parse_ratios(split_text)
-    objects = parse_objects(objects_spec, spec.object.material)
+    global_seed = spec.with_overrides(ovr).render.seed
+    objects = parse_objects(objects_spec, spec.object.material, global_seed)
     view_list = [v.strip() for v in views.split(",") if v.strip()]
     if independent_doses and doses_per_pass not in (None, 1):
         raise SpecError("--independent-doses renders each dose with its own seed: it needs --doses-per-pass 1")
     per_pass = doses_per_pass if doses_per_pass is not None else (1 if independent_doses else 0)
     plan = plan_sweep(scene_path, objects, views=view_list, base_overrides=ovr,
-                      global_seed=spec.with_overrides(ovr).render.seed, ratios=ratios,
+                      global_seed=global_seed, ratios=ratios,
                       correlated=not independent_doses, truth=truth, exr=exr, separate=separate,
-                      doses_per_pass=per_pass)
+                      doses_per_pass=per_pass, crop=_parse_crop(crop_text) if crop_text else None)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("sweep", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
                                    ("--views", ",".join(view_list)), ("--doses", doses_text), ("--quality", quality), ("--spp", spp),
@@ -502,7 +538,7 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
                                    ("--split", split_text), ("--independent-doses", independent_doses or None),
                                    ("--truth", truth or None), ("--exr", exr or None),
                                    ("--separate", separate or None), ("--doses-per-pass", doses_per_pass),
-                                   ("--out", "DIR")])
+                                   ("--crop", crop_text), ("--out", "DIR")])
     _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
 
 
@@ -515,7 +551,7 @@ def sweep(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, 
               help="turbid doses per drawn configuration, rendered from one set of paths (must divide --count)")
 @bad_input_is_exit_2
 def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, threads, quality, spp, width, height, seed,
-             split_text, truth, count, dose_range, ntu_range, doses_per_config) -> None:
+             split_text, truth, crop_text, count, dose_range, ntu_range, doses_per_config) -> None:
     """A randomized pretraining set: material within its class ranges, view, pose, scale and offset,
     lighting, texture class and dose (or NTU) drawn per sample from the seed; same layout, parameters
     in the sidecars."""
@@ -533,17 +569,20 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
         ntu_lohi = _parse_doses(ntu_range, "--ntu-range")
         if len(ntu_lohi) != 2:
             raise SpecError(f"--ntu-range = {ntu_range!r} must be lo,hi")
-    plan = plan_pretrain(scene_path, parse_objects(objects_spec, spec.object.material), count=count,
-                         base_overrides=ovr, global_seed=spec.with_overrides(ovr).render.seed,
+    global_seed = spec.with_overrides(ovr).render.seed
+    plan = plan_pretrain(scene_path, parse_objects(objects_spec, spec.object.material, global_seed), count=count,
+                         base_overrides=ovr, global_seed=global_seed,
                          dose_range_ml=tuple(lohi), ratios=parse_ratios(split_text), truth=truth,
-                         ntu_range=tuple(ntu_lohi) if ntu_lohi else None, doses_per_config=doses_per_config)
+                         ntu_range=tuple(ntu_lohi) if ntu_lohi else None, doses_per_config=doses_per_config,
+                         crop=_parse_crop(crop_text) if crop_text else None)
     executor = _executor(workers, scheduler, kind, threads)
     command = _canonical("pretrain", [("--scene", Path(scene_path).name), ("--objects", objects_spec),
                                       ("--count", count), ("--doses-per-config", doses_per_config if doses_per_config > 1 else None),
                                       ("--dose-range", None if ntu_range else dose_range),
                                       ("--ntu-range", ntu_range), ("--quality", quality), ("--spp", spp),
                                       ("--width", width), ("--height", height), ("--seed", seed),
-                                      ("--split", split_text), ("--truth", truth or None), ("--out", "DIR")])
+                                      ("--split", split_text), ("--truth", truth or None), ("--crop", crop_text),
+                                      ("--out", "DIR")])
     _finish(run_plan(plan, out_dir, executor, command), out_dir, executor)
 
 

@@ -160,6 +160,9 @@ class RenderSpec:
     denoise_quality: str = spec_field(choices=("high", "balanced", "fast"), default="high")
     width_px: int = spec_field(0, 20000, default=0)  # 0 = sensor_width_px / 2 (one micro-polarizer channel)
     height_px: int = spec_field(0, 20000, default=0)
+    # a window of that frame, rendered alone at the frame's pixel pitch: [x, y, width, height] in frame
+    # pixels (x right, y down from the top-left corner); [0, 0, 0, 0] = the whole frame
+    crop_px: list = spec_field(0, 20000, default=[0, 0, 0, 0], length=4)
 
 
 @dataclass(frozen=True)
@@ -200,6 +203,18 @@ class SceneSpec:
     @property
     def height_px(self) -> int:
         return self.render.height_px or self.camera.sensor_height_px // 2
+
+    @property
+    def crop(self) -> tuple[int, int, int, int] | None:
+        """The rendered window (x, y, width, height) [frame px], or None for the whole frame."""
+        x, y, w, h = (int(v) for v in self.render.crop_px)
+        return (x, y, w, h) if w else None
+
+    @property
+    def image_size_px(self) -> tuple[int, int]:
+        """(width, height) [px] of the images a capture writes: the crop's, else the frame's."""
+        c = self.crop
+        return (c[2], c[3]) if c else (self.width_px, self.height_px)
 
     @property
     def water_volume_ml(self) -> float:
@@ -321,7 +336,23 @@ def spec_from_dict(d: dict, source: str = "") -> SceneSpec:
     if parts["lighting"].ceiling_radiance > 0 and parts["lighting"].ceiling_height_m <= top:
         raise SpecError(f"scene.lighting.ceiling_height_m = {parts['lighting'].ceiling_height_m} must be above "
                         f"the tank's top face ({top:.3f} m above its centre)")
-    return SceneSpec(name=name, source=source, preset_keys=filled, **parts)
+    spec = SceneSpec(name=name, source=source, preset_keys=filled, **parts)
+    _check_crop(spec)
+    return spec
+
+
+def _check_crop(spec: SceneSpec) -> None:
+    """``render.crop_px``: whole pixels, width and height both 0 (no crop) or both >= 1, inside the frame."""
+    c = spec.render.crop_px
+    if any(not float(v).is_integer() for v in c):
+        raise SpecError(f"scene.render.crop_px = {c} must be whole pixels")
+    x, y, w, h = (int(v) for v in c)
+    if (w == 0) != (h == 0) or (w == 0 and (x or y)):
+        raise SpecError(f"scene.render.crop_px = {[x, y, w, h]}: give a width and a height >= 1, or [0, 0, 0, 0] "
+                        "for the whole frame")
+    if w and (x + w > spec.width_px or y + h > spec.height_px):
+        raise SpecError(f"scene.render.crop_px = {[x, y, w, h]} reaches outside the {spec.width_px}x{spec.height_px} "
+                        "px frame")
 
 
 def plain_render(spp: int = 64) -> dict:

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from ._atomic import atomic_write
 from .config import SpecError
+from .writers.mus_polar3d import TRAINING_CROP_PX as CROP_PX
 
 MAT_DIR = "MuS-Polar3D_Mat"
 SPLITS = ("all", "train", "val", "test")
@@ -156,8 +157,6 @@ def export(dataset_dir: str | Path, target: str, out_dir: str | Path) -> ExportR
     return ExportResult(written, len(wanted), kind, removed, generated, _warnings(lists, mats, wanted))
 
 
-#: the authors' training code takes random crops of this size [px] (their data loaders)
-CROP_PX = 256
 
 
 def _warnings(lists: dict, mats: Path, wanted: list) -> list:

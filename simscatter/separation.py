@@ -46,7 +46,7 @@ def separation_stokes(spec, material, view: str, dose_ml: float, *, seed: int, s
     stokes = {}
     for name, (mat, albedo) in variants.items():
         scene = shot.scene(material=mat, albedo=albedo, spp=spp)
-        stokes[name] = shot.render(scene, seed, spp)
+        stokes[name] = shot.trim(shot.render(scene, seed, spp))
         del scene
     return stokes
 

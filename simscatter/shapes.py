@@ -5,6 +5,7 @@ and scales the largest extent to ``size_m``. Canonical object frame: +y up, +z f
 """
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -119,10 +120,23 @@ def _ply_strips(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     return vertices, faces
 
 
+@functools.lru_cache(maxsize=8)
+def procedural_object(shape: str):
+    """The :class:`simscatter.procedural.ProceduralObject` of a ``procedural:<generator>:<seed>``
+    shape, or None for any other shape (made once per process for the last few shapes)."""
+    from . import procedural
+    parsed = procedural.parse_shape(shape)
+    return procedural.generate(*parsed) if parsed is not None else None
+
+
 def resolve(shape: str, relative_to: str | Path | None = None) -> tuple[trimesh.Trimesh, str]:
-    """A built-in name or a mesh path (relative paths resolve against ``relative_to``'s folder)."""
+    """A built-in name, a procedural object (``procedural:<generator>:<seed>``) or a mesh path
+    (relative paths resolve against ``relative_to``'s folder)."""
     if shape in BUILTIN_SHAPES:
         return builtin(shape), shape
+    proc = procedural_object(shape)
+    if proc is not None:
+        return proc.mesh.copy(), f"{proc.generator}{proc.seed}"
     p = Path(shape)
     if not p.is_absolute() and relative_to and not p.exists():
         p = Path(relative_to).parent / p

@@ -273,3 +273,23 @@ def test_mat_bytes_per_pixel_is_what_a_sample_holds(tmp_path):
     arrays = scipy.io.loadmat(io.BytesIO(mat_bytes(cap)))
     nbytes = sum(v.nbytes for k, v in arrays.items() if not k.startswith("__"))
     assert nbytes == MAT_BYTES_PER_PX * 12 * 10
+
+
+@pytest.mark.slow
+def test_a_full_pitch_crop_sample_goes_through_every_loader(tmp_path, variant, quick_scene, cli):
+    """A 256 x 256 crop of the full 1224 x 1024 frame: each repository's RandomCrop(256) loop takes
+    it at once (its mask covers more than half of it), and export warns of nothing."""
+    out = tmp_path / "ds"
+    r = cli(["sweep", "--scene", str(quick_scene), "--objects", "vase", "--views", "front", "--doses", "0,30",
+             "--width", "1224", "--height", "1024", "--spp", "1", "--crop", "256", "--split", "1:0:0",
+             "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    root = str(out / "MuS-Polar3D_Mat")
+    for repo in CONFIG_PATHS:
+        item = load_item(repo, root, "Vase_front_3.mat")
+        assert item["input"].shape == (IN_CHANNELS[repo], 256, 256)
+        assert item["mask"].sum() / 65536 > 0.5
+        crop = random_crop(item, 256, np.random.default_rng(0), tries=1)   # the only window, kept at once
+        assert crop["input"].shape[1:] == (256, 256)
+    r = cli(["export", "--dataset", str(out), "--for", "ud-sfpnet", "--out", str(tmp_path / "t")])
+    assert r.exit_code == 0 and "smaller than" not in r.output, r.output

@@ -109,7 +109,21 @@ def _closed(shape) -> bool:
 RETRACE_OFFSET_PX = 1e-3
 
 
-def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> GroundTruth:
+def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float, window=None, sensor=None) -> GroundTruth:
+    """The ground truth of the frame of ``cam``, or of its ``window`` (x, y, width, height) [px]
+    only: then ``sensor`` must be the whole frame's camera (:func:`simscatter.render.scene.frame_sensor`),
+    so that every ray is the one the frame traces through that pixel and the window's ground truth
+    equals the frame's, bit for bit."""
+    return _trace(scene, cam, glass_ior, water_ior, window, sensor)
+
+
+def trace_mask(scene, cam: CameraGeometry, glass_ior: float, water_ior: float, px: np.ndarray, py: np.ndarray,
+               sensor=None) -> np.ndarray:
+    """Whether the rays through frame positions (px, py) [px] meet the object (bool per position)."""
+    return _trace(scene, cam, glass_ior, water_ior, None, sensor, points=(px, py))
+
+
+def _trace(scene, cam, glass_ior, water_ior, window, sensor, points=None):
     import drjit as dr
     import mitsuba as mi
 
@@ -117,7 +131,7 @@ def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> Gro
     as_ptr = getattr(mi, "ShapePtr", lambda s: s)  # scalar variants compare Shape objects directly
     shapes = tuple(_shape(scene, k) for k in (OBJECT_ID, GLASS_ID, WATER_ID))
     ptrs = tuple(as_ptr(x) for x in shapes)
-    sensor = scene.sensors()[0]
+    sensor = sensor if sensor is not None else scene.sensors()[0]
     origin = mi.Point3f(*cam.origin_m)
     forward = mi.Vector3f(*cam.forward)
     iors = (glass_ior, water_ior)
@@ -149,18 +163,26 @@ def trace(scene, cam: CameraGeometry, glass_ior: float, water_ior: float) -> Gro
         return [np.array(hit, dtype=bool), vec(normal), np.array(depth, dtype=np.float64), vec(we), vec(wd),
                 np.array(wl, dtype=np.float64), vec(hp), np.array(hf, dtype=np.int64), np.array(hb, dtype=bool)]
 
-    idx = np.arange(W * H)
-    res = run(idx % W + 0.5, idx // W + 0.5)
+    if points is not None:
+        fx, fy = np.asarray(points[0], np.float64), np.asarray(points[1], np.float64)
+    else:
+        x0, y0, w, h = window if window is not None else (0, 0, W, H)
+        idx = np.arange(w * h)
+        fx, fy = x0 + idx % w + 0.5, y0 + idx // w + 0.5
+    res = run(fx, fy)
     if _closed(shapes[0]):  # a closed object seen from outside is never hit from inside: a leak
         for dx, dy in ((RETRACE_OFFSET_PX, RETRACE_OFFSET_PX), (-RETRACE_OFFSET_PX, RETRACE_OFFSET_PX)):
             leak = np.flatnonzero(res[0] & res[8])
             if not len(leak):
                 break
-            again = run(leak % W + 0.5 + dx, leak // W + 0.5 + dy)
+            again = run(fx[leak] + dx, fy[leak] + dy)
             fixed = ~(again[0] & again[8])
             for a, b in zip(res, again):
                 a[leak[fixed]] = b[fixed]
+    if points is not None:
+        return res[0]
     mask, n_world, depth_np, entry, wdir, wlen, point, face = res[:8]
+    W, H = w, h  # the arrays' size from here on
 
     mask = mask.reshape(H, W)
     rot = cam.world_to_camera()[:3, :3]

@@ -125,24 +125,42 @@ def sampler_spp(sampler: str, spp: int) -> int:
         logger.set_log_level(level)
 
 
+def sensor_dict(spec: SceneSpec, spp: int | None = None, crop: bool = True) -> dict:
+    """The scene's camera: a pinhole with a box-filtered film of the frame, cropped to
+    ``render.crop_px`` (Mitsuba's film crop: the window's pixels are the frame's) unless ``crop`` is False."""
+    import mitsuba as mi
+    cam = camera_geometry(spec)
+    film = {"type": "hdrfilm", "width": cam.width_px, "height": cam.height_px,
+            "rfilter": {"type": "box"}, "pixel_format": "rgb"}
+    if crop and spec.crop:
+        x, y, w, h = spec.crop
+        film.update(crop_offset_x=x, crop_offset_y=y, crop_width=w, crop_height=h)
+    return {"type": "perspective", "fov": cam.fov_x_deg, "fov_axis": "x", "near_clip": 1e-3, "far_clip": 1e3,
+            "to_world": mi.ScalarTransform4f().look_at(origin=list(cam.origin_m), target=[0, 0, 0], up=list(cam.up)),
+            "film": film,
+            "sampler": {"type": spec.render.sampler, "sample_count": int(spp or spec.render.spp)}}
+
+
+def frame_sensor(spec: SceneSpec):
+    """The loaded camera of the whole frame (the ground truth of a crop is traced through it, so that
+    its rays are the frame's own)."""
+    import mitsuba as mi
+    register_plugins()
+    return mi.load_dict(sensor_dict(spec, spp=1, crop=False))
+
+
 def scene_dict(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients, spp: int | None = None) -> dict:
     """The Mitsuba scene as plain data, without the object (added by :func:`build_scene`)."""
     import mitsuba as mi
     T = mi.ScalarTransform4f
-    tank, cam = spec.tank, camera_geometry(spec)
+    tank = spec.tank
     hi = np.array([tank.inner_width_m, tank.inner_height_m, tank.inner_depth_m]) / 2.0
     ho = hi + tank.wall_thickness_m
     backdrop_z, backdrop_half = backdrop_geometry(spec)
     d = {
         "type": "scene",
         "integrator": _integrator(spec),
-        "sensor": {
-            "type": "perspective", "fov": cam.fov_x_deg, "fov_axis": "x", "near_clip": 1e-3, "far_clip": 1e3,
-            "to_world": T().look_at(origin=list(cam.origin_m), target=[0, 0, 0], up=list(cam.up)),
-            "film": {"type": "hdrfilm", "width": cam.width_px, "height": cam.height_px,
-                     "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-            "sampler": {"type": spec.render.sampler, "sample_count": int(spp or spec.render.spp)},
-        },
+        "sensor": sensor_dict(spec, spp),
         "environment": {"type": "constant", "radiance": radiance_dict(spec.lighting.spectrum, spec.lighting.radiance)},
         GLASS_ID: {"type": "cube", "to_world": T().scale(ho.tolist()),
                    "bsdf": {"type": "dielectric", "int_ior": tank.glass_ior, "ext_ior": AIR_IOR}},

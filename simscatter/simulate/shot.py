@@ -24,6 +24,12 @@ from ..medium import MediumCoefficients, coefficients
 from ..render.stokes import LUMINANCE
 from ..shapes import VIEWS, normalise, object_rotation, resolve, vertex_albedo
 
+#: the context [px] a denoised crop renders on each side of its window and cuts after the denoiser:
+#: without it OIDN sees the crop's edge, and the outer 2 px of a 256 px crop differed by 2.6% RMS
+#: (2-8 px: 1.4%) from the same pixels denoised with 32 px of context; with 8 px, 0.8% (0.6%)
+#: (16 spp, 30 ml, the vase's silhouette; docs/experiments.md); it costs 13% more pixels at 256 px
+DENOISE_MARGIN_PX = 8
+
 #: the object's light in the oracle's transmission renders: a uniform Lambertian emitter
 UNIT_GLOW = {"type": "area", "radiance": {"type": "spectrum", "value": 1.0}}
 
@@ -60,7 +66,8 @@ def rendered_spec(spec: SceneSpec) -> SceneSpec:
     camera's mosaic is on, else the output images' size."""
     if spec.camera.mosaic == "off":
         return spec
-    return spec.with_overrides({"render.width_px": 2 * spec.width_px, "render.height_px": 2 * spec.height_px})
+    return spec.with_overrides({"render.width_px": 2 * spec.width_px, "render.height_px": 2 * spec.height_px,
+                                "render.crop_px": [2 * int(v) for v in spec.render.crop_px]})
 
 
 def absorber(material: MaterialSpec) -> MaterialSpec:
@@ -133,8 +140,40 @@ class Shot:
         return camera_geometry(self.spec)
 
     @functools.cached_property
+    def margin_px(self) -> tuple[int, int, int, int]:
+        """(left, top, right, bottom) [output px] rendered around a crop for the denoiser's context
+        and cut after it (:meth:`denoise`): ``DENOISE_MARGIN_PX``, within the frame; none without a
+        crop or a denoiser."""
+        c = self.spec.crop
+        if c is None or self.spec.render.denoise == "off":
+            return (0, 0, 0, 0)
+        x, y, w, h = c
+        m = DENOISE_MARGIN_PX
+        return (min(m, x), min(m, y), min(m, self.spec.width_px - x - w), min(m, self.spec.height_px - y - h))
+
+    @functools.cached_property
     def render_spec(self) -> SceneSpec:
-        return rendered_spec(self.spec)
+        """The spec Mitsuba renders: :func:`rendered_spec` of the shot's, its crop widened by :attr:`margin_px`."""
+        if not any(self.margin_px):
+            return rendered_spec(self.spec)
+        l, t, r, b = self.margin_px
+        x, y, w, h = self.spec.crop
+        return rendered_spec(self.spec.with_overrides({"render.crop_px": [x - l, y - t, w + l + r, h + t + b]}))
+
+    def trim(self, image: np.ndarray) -> np.ndarray:
+        """A render of this shot (..., rows, columns, channels) without its denoiser margin."""
+        if not any(self.margin_px):
+            return image
+        k = 1 if self.spec.camera.mosaic == "off" else 2   # render px per output px
+        l, t, r, b = (k * v for v in self.margin_px)
+        rows, cols = image.shape[-3], image.shape[-2]
+        return image[..., t:rows - b, l:cols - r, :]
+
+    def denoise(self, stokes: np.ndarray) -> np.ndarray:
+        """A render of this shot through the scene's denoiser (``render.denoise``), margin cut: the
+        window's Stokes image as a capture keeps it."""
+        from ..denoise import denoise_as
+        return self.trim(denoise_as(stokes, self.spec.render) if self.spec.render.denoise != "off" else stokes)
 
     def scene(self, *, clean: bool = False, material: MaterialSpec | None = None, albedo: bool = True,
               emitter: dict | None = None, lights: bool = True, spp: int | None = None, extra: dict | None = None):
@@ -192,6 +231,25 @@ class Shot:
         return render_stokes(scene, seed, spp)
 
     def trace(self, scene):
-        """The ground truth of ``scene`` at the output images' size, through the tank walls."""
+        """The ground truth of ``scene`` at the output images' size (the crop's pixels only when
+        ``render.crop_px`` sets one, traced with the whole frame's rays), through the tank walls."""
         from ..render.groundtruth import trace
-        return trace(scene, self.camera, self.spec.tank.glass_ior, self.spec.tank.water_ior)
+        if self.spec.crop is None:
+            return trace(scene, self.camera, self.spec.tank.glass_ior, self.spec.tank.water_ior)
+        from ..render.scene import frame_sensor
+        return trace(scene, self.camera, self.spec.tank.glass_ior, self.spec.tank.water_ior,
+                     window=self.spec.crop, sensor=frame_sensor(self.spec))
+
+    def object_mask_at(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Whether the rays through frame positions (px, py) [px of the output frame] see the object
+        through the walls (bool per position), on a light scene of this shot (clear water, no lights)."""
+        from ..render.groundtruth import trace_mask
+        scene, sensor = self._mask_scene
+        return trace_mask(scene, self.camera, self.spec.tank.glass_ior, self.spec.tank.water_ior, px, py,
+                          sensor=sensor)
+
+    @functools.cached_property
+    def _mask_scene(self):
+        """(scene, the frame's camera) that :meth:`object_mask_at` traces: the capture's own mesh."""
+        from ..render.scene import frame_sensor
+        return self.scene(clean=True, albedo=False, lights=False, spp=1), frame_sensor(self.spec)

@@ -33,12 +33,10 @@ def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: 
     """t and B of the sample ``capture(spec, material, view, dose_ml, seed=seed, spp=spp)`` whose
     images used ``gain`` (the sidecar's ``sensor.gain_per_radiance``). Three renders: B, and the
     emitting object in turbid and clean water for ``t_object``."""
-    from ..denoise import denoise_as
     from ..render.sensor import scene_response
 
-    def denoised(stokes):   # as the sample was (render.denoise): the oracle must not be noisier than it
-        return denoise_as(stokes, spec.render)
     shot = Shot(spec, material, view, dose_ml)
+    denoised = shot.denoise   # as the sample was (render.denoise): the oracle must not be noisier than it
     black = absorber(material)
     scene = shot.scene(material=black, albedo=False, spp=spp)
     stokes = denoised(shot.render(scene, seed, shot.sample_count(scene)))

@@ -79,51 +79,35 @@ def _material(value: str, folder: Path | None, where: str) -> str:
     return value
 
 
-def parse_objects(text: str, default_material: str) -> list[ObjectEntry]:
-    """``--objects``: a folder holding ``objects.csv`` (columns ``file,material[,name][,split]``,
-    files relative to the folder), or a comma list of ``shape[:material[:name]]`` (built-in shapes or
-    mesh paths; material default: the scene's)."""
-    p = Path(text)
+def _procedural(item: str, global_seed: int) -> list[ObjectEntry]:
+    """``procedural:N``: the first N objects of the seeded procedural catalogue (simscatter/procedural.py)."""
+    from .. import procedural
+    _, _, n_text = item.partition(":")
+    try:
+        n = int(n_text)
+    except ValueError:
+        n = 0
+    if n < 1 or ":" in n_text:
+        raise SpecError(f"--objects {item}: write procedural:N with a whole number N >= 1 of procedural objects")
+    return [ObjectEntry(e.name, e.shape, _material(e.material, None, item)) for e in procedural.catalogue(n, global_seed)]
+
+
+def parse_objects(text: str, default_material: str, global_seed: int = 0) -> list[ObjectEntry]:
+    """``--objects``: a comma list of items, each a folder holding ``objects.csv`` (columns
+    ``file,material[,name][,split]``, files relative to the folder), ``procedural:N`` (N seeded
+    procedural objects of the dataset's kinds, their materials drawn in its proportions; from
+    ``global_seed``), or ``shape[:material[:name]]`` (a built-in shape or a mesh path; material
+    default: the scene's)."""
     entries = []
-    if p.is_dir():
-        table = p / "objects.csv"
-        if not table.is_file():
-            raise SpecError(f"--objects {p}: folder has no objects.csv (columns file,material[,name][,split])")
-        with open(table, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-            cols = set(rows[0].keys()) if rows else set()
-        if not rows:
-            raise SpecError(f"{table}: no rows")
-        if not {"file", "material"} <= cols or cols - {"file", "material", "name", "split"}:
-            raise SpecError(f"{table}: columns must be file,material[,name][,split]; got {','.join(sorted(cols))}")
-        for i, row in enumerate(rows, start=2):
-            where = f"{table} line {i}"
-            file = (row.get("file") or "").strip()
-            mesh = Path(file)
-            mesh = mesh if mesh.is_absolute() else p / mesh
-            if not file or not mesh.is_file():
-                raise SpecError(f"{where}: mesh file not found: {mesh}")
-            split = (row.get("split") or "").strip()
-            if split and split not in SPLITS:
-                raise SpecError(f"{where}: split '{split}' must be one of {', '.join(SPLITS)} or empty")
-            entries.append(ObjectEntry(object_name((row.get("name") or "").strip() or mesh.stem),
-                                       str(mesh.resolve()), _material(row["material"], p, where), split))
-    else:
-        for item in (x.strip() for x in text.split(",")):
-            if not item:
-                continue
-            shape, _, rest = item.partition(":")
-            material, _, label = rest.partition(":")
-            if shape not in BUILTIN_SHAPES:
-                mp = Path(shape)
-                if not mp.suffix:
-                    raise SpecError(f"--objects: '{shape}' is neither a built-in shape "
-                                    f"({', '.join(BUILTIN_SHAPES)}) nor a folder or mesh file")
-                if not mp.is_file():
-                    raise SpecError(f"--objects: mesh file not found: {mp}")
-                shape = str(mp.resolve())
-            entries.append(ObjectEntry(object_name(label or Path(shape).stem),
-                                       shape, _material(material or default_material, Path.cwd(), "--objects")))
+    for item in ([text] if Path(text).is_dir() else [x.strip() for x in text.split(",")]):
+        if not item:
+            continue
+        if item.split(":")[0] == "procedural":
+            entries += _procedural(item, global_seed)
+        elif Path(item).is_dir():
+            entries += _folder_objects(Path(item))
+        else:
+            entries += _shape_objects(item, default_material)
     if not entries:
         raise SpecError("--objects: no objects")
     seen = {}
@@ -133,6 +117,48 @@ def parse_objects(text: str, default_material: str) -> list[ObjectEntry]:
                             "give them names")
         seen[e.name] = e.shape
     return entries
+
+
+def _folder_objects(p: Path) -> list[ObjectEntry]:
+    entries = []
+    table = p / "objects.csv"
+    if not table.is_file():
+        raise SpecError(f"--objects {p}: folder has no objects.csv (columns file,material[,name][,split])")
+    with open(table, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+        cols = set(rows[0].keys()) if rows else set()
+    if not rows:
+        raise SpecError(f"{table}: no rows")
+    if not {"file", "material"} <= cols or cols - {"file", "material", "name", "split"}:
+        raise SpecError(f"{table}: columns must be file,material[,name][,split]; got {','.join(sorted(cols))}")
+    for i, row in enumerate(rows, start=2):
+        where = f"{table} line {i}"
+        file = (row.get("file") or "").strip()
+        mesh = Path(file)
+        mesh = mesh if mesh.is_absolute() else p / mesh
+        if not file or not mesh.is_file():
+            raise SpecError(f"{where}: mesh file not found: {mesh}")
+        split = (row.get("split") or "").strip()
+        if split and split not in SPLITS:
+            raise SpecError(f"{where}: split '{split}' must be one of {', '.join(SPLITS)} or empty")
+        entries.append(ObjectEntry(object_name((row.get("name") or "").strip() or mesh.stem),
+                                   str(mesh.resolve()), _material(row["material"], p, where), split))
+    return entries
+
+
+def _shape_objects(item: str, default_material: str) -> list[ObjectEntry]:
+    shape, _, rest = item.partition(":")
+    material, _, label = rest.partition(":")
+    if shape not in BUILTIN_SHAPES:
+        mp = Path(shape)
+        if not mp.suffix:
+            raise SpecError(f"--objects: '{shape}' is neither a built-in shape "
+                            f"({', '.join(BUILTIN_SHAPES)}), procedural:N, nor a folder or mesh file")
+        if not mp.is_file():
+            raise SpecError(f"--objects: mesh file not found: {mp}")
+        shape = str(mp.resolve())
+    return [ObjectEntry(object_name(label or Path(shape).stem), shape,
+                        _material(material or default_material, Path.cwd(), "--objects"))]
 
 
 def parse_ratios(text: str) -> tuple[float, float, float]:
@@ -175,9 +201,14 @@ def _mesh_files(p: Path) -> list[Path]:
     return files
 
 
+def _generated(shape: str) -> bool:
+    """A shape made by code (a built-in or a procedural object), not read from a file."""
+    return shape in BUILTIN_SHAPES or shape.startswith("procedural:")
+
+
 def _object_files(o: "ObjectEntry") -> list[Path]:
     """The input files of one object: its mesh (OBJ: with its .mtl and maps) and its material file."""
-    files = _mesh_files(Path(o.shape)) if o.shape not in BUILTIN_SHAPES else []
+    files = [] if _generated(o.shape) else _mesh_files(Path(o.shape))
     m = Path(o.material)
     files.append(m if m.suffix == ".toml" else materials_dir() / f"{o.material}.toml")
     return files
@@ -240,6 +271,9 @@ class Job:
     #: turbid doses rendered from one set of paths (capture.passes): 0 = all that share a phase
     #: matrix, 1 = each dose its own render (as before the dose series)
     doses_per_pass: int = 1
+    #: (width, height) [px]: render a window of the frame placed around the object (simulate/crop.py),
+    #: from the clean sample's seed; () = the whole frame
+    crop: tuple = ()
 
     def spec(self) -> SceneSpec:
         return load_scene(self.scene_path).with_overrides(dict(self.overrides))
@@ -251,6 +285,8 @@ class Job:
                 del d[key]
         if d["doses_per_pass"] == 1:
             del d["doses_per_pass"]
+        if not d["crop"]:
+            del d["crop"]
         return d
 
 
@@ -294,6 +330,14 @@ class Plan:
         return {s.name: j.key for j in self.jobs for s in j.samples}
 
 
+def _crop(spec: SceneSpec, crop) -> tuple:
+    """The plan's crop size (width, height) checked against the frame, or () for whole frames."""
+    if not crop:
+        return ()
+    from ..simulate.crop import check_size
+    return tuple(check_size(spec, crop))
+
+
 def _doses_ok(doses: list[float], spec: SceneSpec, what: str = "doses") -> None:
     if len(doses) < 2 or doses[0] != 0 or any(b <= a for a, b in zip(doses, doses[1:])):
         raise SpecError(f"{what} {doses} must start at 0 (k = 0 is clean water) and increase")
@@ -304,12 +348,15 @@ def _doses_ok(doses: list[float], spec: SceneSpec, what: str = "doses") -> None:
 
 def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str], base_overrides: dict,
                global_seed: int, ratios=(8, 1, 1), correlated: bool = True, truth: bool = False,
-               exr: bool = False, separate: bool = False, doses_per_pass: int = 0) -> Plan:
+               exr: bool = False, separate: bool = False, doses_per_pass: int = 0, crop=None) -> Plan:
     """Every object x view x the scene's dose levels (after ``base_overrides``). ``doses_per_pass``:
-    how many turbid doses of an object-view render from one set of paths (0: all of them)."""
+    how many turbid doses of an object-view render from one set of paths (0: all of them).
+    ``crop`` (width, height) [px]: each object-view renders a window of its frame placed around
+    the object (:mod:`simscatter.simulate.crop`)."""
     if doses_per_pass < 0:
         raise SpecError(f"--doses-per-pass = {doses_per_pass} must be >= 0 (0: all doses in one pass, 1: one each)")
     spec = load_scene(scene_path).with_overrides(base_overrides)
+    crop = _crop(spec, crop)
     doses = list(spec.medium.dose_levels_ml)
     _doses_ok(doses, spec)
     if not views:
@@ -338,10 +385,10 @@ def plan_sweep(scene_path: str, objects: list[ObjectEntry], *, views: list[str],
                      "clean_and_ground_truth": "rendered once per object-view and reused for every dose"}
             jobs.append(Job(f"{obj.name}_{view}", obj.name, view, str(scene_file(scene_path)),
                             tuple(sorted(ovr.items())), obj.material, (), samples,
-                            json.dumps(extra, sort_keys=True), truth, exr, separate, doses_per_pass))
+                            json.dumps(extra, sort_keys=True), truth, exr, separate, doses_per_pass, crop))
     splits = split_objects([o.name for o in objects], ratios, global_seed, {o.name: o.split for o in objects})
     desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "views": views, "doses_ml": doses,
-            "doses_per_pass": doses_per_pass,
+            "doses_per_pass": doses_per_pass, **({"crop_size_px": list(crop)} if crop else {}),
             "objects": [dataclasses.asdict(o) for o in objects], "ratios": list(ratios),
             "correlated_sampling": correlated}
     return Plan("sweep", jobs, objects, splits, global_seed, desc, plan_inputs(scene_path, spec, objects))
@@ -412,7 +459,7 @@ def _fits_in_memory(count: int) -> None:
 
 def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, base_overrides: dict,
                   global_seed: int, dose_range_ml=(5.0, 60.0), ratios=(8, 1, 1), truth: bool = False,
-                  ntu_range=None, doses_per_config: int = 1) -> Plan:
+                  ntu_range=None, doses_per_config: int = 1, crop=None) -> Plan:
     """``count`` randomized samples (each with its clean reference), objects taken in turn; sample i's
     parameters come from its own generator (seed, "pretrain", i), so any subset regenerates alike.
     ``ntu_range`` (lo, hi) draws the turbidity uniformly in NTU instead of the dose in ml.
@@ -428,6 +475,7 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
         raise SpecError(f"{what} = {lo:g},{hi:g} must be 0 < lo <= hi")
     spec = load_scene(scene_path).with_overrides(base_overrides)
+    crop = _crop(spec, crop)
     to_dose = None
     if not ntu_range:
         _doses_ok([0.0, hi], spec, what)
@@ -465,10 +513,11 @@ def plan_pretrain(scene_path: str, objects: list[ObjectEntry], *, count: int, ba
                  "clean_and_ground_truth": "the k = 0 capture, rendered once with the same seed and reused"}
         jobs.append(Job(f"{name}_{view}", name, view, str(scene_file(scene_path)),
                         tuple(sorted(ovr_all.items())), obj.material, tuple(sorted(params.items())),
-                        samples, json.dumps(extra, sort_keys=True), truth, doses_per_pass=0 if n_dose > 1 else 1))
+                        samples, json.dumps(extra, sort_keys=True), truth, doses_per_pass=0 if n_dose > 1 else 1,
+                        crop=crop))
         splits_of[name] = base_split[obj.name]
     desc = {"scene": Path(scene_path).name, "overrides": base_overrides, "count": count,
-            **({"doses_per_config": n_dose} if n_dose > 1 else {}),
+            **({"doses_per_config": n_dose} if n_dose > 1 else {}), **({"crop_size_px": list(crop)} if crop else {}),
             ("ntu_range" if ntu_range else "dose_range_ml"): [lo, hi], "ranges": {k: list(v) for k, v in PRETRAIN_RANGES.items()},
             "objects": [dataclasses.asdict(o) for o in objects], "ratios": list(ratios),
             "split_by": "base object"}

@@ -100,7 +100,8 @@ def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progr
             from ..writers.mus_polar3d import size_line
             spec = tasks[0][0].spec()
             todo = sum(len(j.samples) - len(skip) for j, skip in tasks)
-            bar.stream.write(f"simscatter: {size_line(todo, spec.width_px, spec.height_px, spec.render.spp)}\n")
+            w, h = tasks[0][0].crop or (spec.width_px, spec.height_px)
+            bar.stream.write(f"simscatter: {size_line(todo, w, h, spec.render.spp)}\n")
             bar.stream.flush()
 
         def record_plan():

@@ -64,7 +64,15 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
             mat = dataclasses.replace(mat, **dict(job.material_params))
         extra = json.loads(job.extra)
         clean_s = job.samples[0]
-        ref, _ = capture(spec, mat, job.view, 0.0, k=0, seed=clean_s.seed, label=job.object)
+        placement = None
+        if job.crop:   # one window for the object-view: its clean reference and every dose
+            from ..simulate import Shot
+            from ..simulate.crop import place_window
+            win = place_window(Shot(spec, mat, job.view), job.crop, clean_s.seed, job.key)
+            spec = spec.with_overrides({"render.crop_px": win.crop_px})
+            placement = win.to_dict()
+        ref, _ = capture(spec, mat, job.view, 0.0, k=0, seed=clean_s.seed, label=job.object,
+                         crop_placement=placement)
         if ref.name != clean_s.name:
             raise RuntimeError(f"capture named the sample {ref.name}, the plan says {clean_s.name}")
     except Exception as exc:  # the whole job fails: no clean reference, no ground truth
@@ -96,7 +104,7 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
         t1 = time.perf_counter()
         try:
             caps, _ = capture_series(spec, mat, job.view, group, ks=[s.k for s in members], seed=members[0].seed,
-                                     label=job.object, reference=ref)
+                                     label=job.object, reference=ref, crop_placement=placement)
         except Exception as exc:
             err = _error(exc)
             for s in members:

@@ -38,6 +38,9 @@ from . import exr as _exr
 
 POL_DIR, MAT_DIR, RAW_DIR = "MuS-Polar3D_Pol", "MuS-Polar3D_Mat", "MuS-Polar3D_Raw"
 EXR_DIR = "MuS-Polar3D_EXR"
+#: the authors' training code takes random windows of this size [px] from each sample and keeps one
+#: when its mask covers more than half of it (RandomCrop in their Datasets.py)
+TRAINING_CROP_PX = 256
 _MAT_HEADER = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: simscatter"
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import __version__
 from ..priors import CONVENTIONS as _PRIOR_CONVENTIONS
-from ..shapes import VIEWS
+from ..shapes import VIEWS, procedural_object
 from .naming import K_RULE
 
 CONVENTIONS = {
@@ -63,10 +63,35 @@ def sensor_entry(spec, gain: float, render_px, mosaic_angles_deg=None) -> dict:
             "noise_seed": NOISE_SEED if c.noise != "off" else None}
 
 
+def procedural_entry(shape: str) -> dict | None:
+    """The sidecar's ``mesh.procedural``: the generator, seed and drawn parameters of a procedural
+    object (simscatter/procedural.py), None for a built-in shape or a mesh file."""
+    proc = procedural_object(shape)
+    if proc is None:
+        return None
+    return {"generator": proc.generator, "seed": proc.seed, "params": proc.params,
+            "module": "simscatter.procedural (deterministic per generator and seed)"}
+
+
+def crop_entry(spec, placement: dict | None = None, margin_px=(0, 0, 0, 0)) -> dict | None:
+    """The sidecar's ``crop``: the window the images hold, in the frame's pixels, the window's own
+    intrinsics (the frame's principal point moved by the offset), the denoiser's context around it
+    (rendered, denoised, cut) and how it was placed; None for the whole frame."""
+    if spec.crop is None:
+        return None
+    x, y, w, h = spec.crop
+    return {"x_px": x, "y_px": y, "width_px": w, "height_px": h,
+            "frame_width_px": spec.width_px, "frame_height_px": spec.height_px,
+            "principal_point_px": [spec.width_px / 2.0 - x, spec.height_px / 2.0 - y],
+            "pixels": "the frame's: same camera, pitch, exposure gain, sensor model and ground truth rays "
+                      "(Mitsuba film crop)",
+            "denoiser_margin_px": list(margin_px), "placement": placement}
+
+
 def sample_sidecar(*, name: str, obj: str, shot, placed, kk: int, coeffs, seed: int, spp: int, variant: str,
                    camera: dict, sensor: dict, mesh_sha256: str, texture: dict, mask_fraction: float,
                    images: np.ndarray, lighting_spectrum: dict, versions: dict, denoise: dict,
-                   quality: dict | None = None) -> dict:
+                   quality: dict | None = None, crop: dict | None = None) -> dict:
     """One sample's sidecar. ``shot``: the :class:`simscatter.simulate.Shot` (spec, material, view);
     ``placed``: its object in the tank; ``coeffs``: the medium of this sample (turbid or clean)."""
     spec = shot.spec
@@ -79,6 +104,7 @@ def sample_sidecar(*, name: str, obj: str, shot, placed, kk: int, coeffs, seed: 
         "medium": coeffs.to_dict(),
         "lighting_spectrum": lighting_spectrum,
         "camera": camera,
+        "crop": crop,
         "sensor": sensor,
         "object_pose": {"rotation": placed.rotation.tolist(), "yaw_deg": spec.object.yaw_deg,
                         "tilt_deg": spec.object.tilt_deg, "offset_m": list(spec.object.offset_m),
@@ -86,7 +112,7 @@ def sample_sidecar(*, name: str, obj: str, shot, placed, kk: int, coeffs, seed: 
         "mesh": {"source": spec.object.shape, "vertices": int(len(mesh.vertices)),
                  "faces": int(len(mesh.faces)), "normalised_sha256": mesh_sha256,
                  "size_m": spec.object.size_m,
-                 "albedo": placed.albedo},
+                 "albedo": placed.albedo, "procedural": procedural_entry(spec.object.shape)},
         "texture": texture,
         "mask_fraction": mask_fraction,
         "saturated_fraction": float((images >= 1.0).any(axis=-1).mean()),
