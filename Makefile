@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	@$(PYTHON) simscatter/render/llvm.py --install-if-missing
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,plot,distributed]'
+	$(BIN)/pip install --quiet -e '.[test,plot,distributed,learn]'
 	@touch $(STAMP)
 
 demo: $(STAMP)

@@ -106,6 +106,31 @@ def test_writers_import_only_the_data_layers():
     assert _edges_into(g, "simscatter.priors", up) == []
 
 
+def test_learn_builds_on_the_numpy_layers_and_only_it_imports_torch():
+    """The baseline network (simscatter.learn) imports numpy layers and the file formats, never the
+    renderer, the capture or the suites; the evaluation reaches it lazily (``learned:`` in
+    descatter.methods); torch is imported only inside simscatter.learn."""
+    g = import_graph()
+    up = ("simscatter.render", "simscatter.simulate", "simscatter.capture", "simscatter.sweep",
+          "simscatter.descatter", "simscatter.separation", "simscatter.validate", "simscatter.calibrate",
+          "simscatter.table3", "simscatter.export", "simscatter.bench", "simscatter.cli")
+    assert _edges_into(g, "simscatter.learn", up) == []
+    assert ("simscatter.descatter.methods", "simscatter.learn.infer") in _edges_into(g, "simscatter.descatter",
+                                                                                    ("simscatter.learn",))
+    for node in ast.parse(MODULES["simscatter.descatter.methods"].read_text()).body:  # lazily: not at module level
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            assert not any(t.startswith("simscatter.learn") for t in _targets("simscatter.descatter.methods", node))
+    torch_users = set()
+    for m, p in MODULES.items():
+        for node in ast.walk(ast.parse(p.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
+            if any(n.split(".")[0] == "torch" for n in names):
+                torch_users.add(m)
+    assert torch_users and all(m.startswith("simscatter.learn") for m in torch_users), torch_users
+    assert "simscatter.learn" in torch_users  # require_torch, the one import everything goes through
+
+
 def test_only_render_imports_mitsuba_and_drjit():
     bad = []
     for m, p in MODULES.items():

@@ -27,6 +27,10 @@ Built-ins (``BUILTINS``):
   included (with the direct transmission t alone, I - B > J t in this forward-scattering emulsion and
   the object comes out 1.2-1.5x too bright). It cannot undo the dimmer light reaching the object.
 
+A trained network: ``learned:PATH``, a weights file of ``python -m simscatter.learn train``
+(docs/learning.md), loaded when named (a bad file is refused then, before any sample) and run in
+this process (kind ``learned``): descattering weights as a method, normal weights as a predictor.
+
 A user's method: ``package.module:function`` (imported; the function takes ``images`` or
 ``(images, meta)``), or a shell command holding ``{input}`` and ``{output}`` (and optionally
 ``{meta}``): ``{input}`` is an .npy of the images (H, W, 4) float32, ``{meta}`` a JSON file of the
@@ -243,7 +247,7 @@ LABELS = {"identity": "Raw data", "dcp": "DCP", "retinex": "Retinex", "schechner
 @dataclass(frozen=True)
 class Method:
     name: str                   # as given on the command line
-    kind: str                   # builtin, python, shell
+    kind: str                   # builtin, learned, python, shell
     fn: Callable                # fn(images, meta) -> array
 
     @property
@@ -375,13 +379,39 @@ def shell_runner(template: str, timeout_s: float = TIMEOUT_S) -> Callable:
     return run
 
 
-def load_method(name: str, builtins: dict | None = None, timeout_s: float = TIMEOUT_S) -> Method:
-    """A built-in name, ``module:function`` or a shell command with {input} and {output}; a user's
-    method runs in its own process group with ``timeout_s`` per sample (:func:`isolated`).
-    Raises SpecError (bad input) when it cannot be resolved."""
+LEARNED_PREFIX = "learned:"
+
+
+def _load_learned(name: str, task: str) -> Method:
+    """``learned:PATH``: the weights file's network for ``task`` (descatter, normals), run in-process."""
+    path = name[len(LEARNED_PREFIX):]
+    if not path:
+        raise SpecError(f"method {name!r}: give the weights file, learned:PATH")
+    from ..learn.infer import WrongTask, load_weights  # torch only when a network is asked for
+    try:
+        predictor = load_weights(path, task=task)
+    except WrongTask as exc:
+        where = "--normals" if task == "normals" else "--method"
+        other = "--method" if task == "normals" else "--normals"
+        raise SpecError(f"{where} {name}: {exc} (give it to {other})") from None
+    return Method(name, "learned", predictor.method)
+
+
+def load_method(name: str, builtins: dict | None = None, timeout_s: float = TIMEOUT_S,
+                task: str | None = None) -> Method:
+    """A built-in name, ``learned:PATH``, ``module:function`` or a shell command with {input} and
+    {output}; a user's method runs in its own process group with ``timeout_s`` per sample
+    (:func:`isolated`). ``task`` of ``learned:`` weights: ``normals`` when ``builtins`` is the normal
+    predictors' table (``sfp.PREDICTORS``), else ``descatter``. Raises SpecError (bad input) when it
+    cannot be resolved."""
     table = BUILTINS if builtins is None else builtins
     if name in table:
         return Method(name, "builtin", table[name])
+    if name.startswith(LEARNED_PREFIX):  # before module:function, which would match it
+        if task is None:
+            from .sfp import PREDICTORS
+            task = "normals" if table is PREDICTORS else "descatter"
+        return _load_learned(name, task)
     if "{input}" in name or "{output}" in name:
         if "{input}" not in name or "{output}" not in name:
             raise SpecError(f"method command {name!r} needs both {{input}} and {{output}} placeholders")
@@ -403,8 +433,8 @@ def load_method(name: str, builtins: dict | None = None, timeout_s: float = TIME
         if not callable(obj):
             raise SpecError(f"method {name!r} is not callable")
         return Method(name, "python", isolated(_wrap_python(obj), timeout_s))
-    raise SpecError(f"unknown method {name!r}: use a built-in ({', '.join(table)}), module:function, "
-                    "or a shell command with {input} and {output}")
+    raise SpecError(f"unknown method {name!r}: use a built-in ({', '.join(table)}), learned:WEIGHTS.pt, "
+                    "module:function, or a shell command with {input} and {output}")
 
 
 def check_output(out, shape: tuple) -> np.ndarray:
