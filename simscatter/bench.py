@@ -413,6 +413,9 @@ def main(argv=None) -> None:
                     help="--quality: spp of the full-size capture that the time per capture is scaled from")
     ap.add_argument("--record", action="store_true",
                     help="--quality: write render/data/quality.json and denoise_bias.json")
+    ap.add_argument("--pretrain", action="store_true",
+                    help="pretraining throughput instead: full frames against 256x256 crops (dataset preset)")
+    ap.add_argument("--sheet", help="--pretrain: also write a contact sheet of 16 procedural objects' crops here (PNG)")
     ap.add_argument("--quick-width", type=int, default=64)
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
@@ -434,6 +437,10 @@ def main(argv=None) -> None:
         return
     if args.quality:
         from .bench_quality import run
+        run(args)
+        return
+    if args.pretrain:
+        from .bench_pretrain import run
         run(args)
         return
     info = backend()

@@ -100,8 +100,11 @@ def _closed(shape) -> bool:
     except Exception:  # noqa: BLE001 - not a mesh with a face buffer: treat as open
         return False
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
-    return bool(len(counts)) and bool((counts == 2).all())
+    key = np.sort(e[:, 0] * (int(f.max(initial=0)) + 1) + e[:, 1])   # one integer per undirected edge
+    if not len(key):
+        return False
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1], True])
+    return bool((np.diff(starts) == 2).all())
 
 
 #: where a pixel-centre ray slips through a closed mesh between two triangles (the intersection test

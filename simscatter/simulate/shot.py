@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,7 +48,20 @@ class ObjectInTank:
 def object_in_tank(spec: SceneSpec, material: MaterialSpec, view: str) -> ObjectInTank:
     """The scene's object as every render of this view sees it: the mesh normalised to
     ``object.size_m``, its albedo (mesh colours, plus the procedural texture: a subdivided mesh with
-    a grey albedo per vertex), turned by its pose and the view, moved by ``object.offset_m``."""
+    a grey albedo per vertex), turned by its pose and the view, moved by ``object.offset_m``.
+    Made once for the last few (object, view) of this process: a capture's shots share it (read only)."""
+    key = json.dumps([dataclasses.asdict(spec.object), spec.source, material.diffuse_albedo, view], sort_keys=True)
+    if key not in _PLACED:
+        while len(_PLACED) >= 4:
+            _PLACED.pop(next(iter(_PLACED)))
+        _PLACED[key] = _object_in_tank(spec, material, view)
+    return _PLACED[key]
+
+
+_PLACED: dict[str, ObjectInTank] = {}
+
+
+def _object_in_tank(spec: SceneSpec, material: MaterialSpec, view: str) -> ObjectInTank:
     mesh, source_label = resolve(spec.object.shape, spec.source)
     mesh_n = normalise(mesh, spec.object.size_m)
     vertex_rgb = vertex_albedo(mesh_n) if spec.object.albedo == "mesh" else None
