@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench gpu-check clean
+.PHONY: install demo test test-fast bench bench-learn gpu-check clean
 
 install: $(STAMP)
 
@@ -32,6 +32,12 @@ bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench --integrator --width 128 --height 107 --spp 64 --seeds 8
 	$(BIN)/python -m simscatter.bench --series --width 128 --height 107 --spp 64 --seeds 4 --strip-rows 16
 	$(BIN)/python -m simscatter.bench --quality --record
+	$(BIN)/python -m simscatter.bench --pretrain
+
+# The learning benchmark (BENCHMARKS.md "Learning"): renders its data, trains and scores the baseline U-Net,
+# ~70 min on 2 cores; rerun to resume
+bench-learn: $(STAMP)
+	$(BIN)/python -m simscatter.bench --learn --out out/bench-learn
 
 # One prepared check of the chosen variant (CUDA on a GPU, else LLVM; SIMSCATTER_VARIANT overrides): the
 # integrator's tests, region means against stored LLVM values, no recompile on a second capture, the

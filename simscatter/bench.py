@@ -416,6 +416,11 @@ def main(argv=None) -> None:
     ap.add_argument("--pretrain", action="store_true",
                     help="pretraining throughput instead: full frames against 256x256 crops (dataset preset)")
     ap.add_argument("--sheet", help="--pretrain: also write a contact sheet of 16 procedural objects' crops here (PNG)")
+    ap.add_argument("--learn", action="store_true",
+                    help="the learning benchmark instead: render, train and score the baseline U-Net (needs --out; "
+                         "about 70-90 min on 2 cores)")
+    ap.add_argument("--out", help="--learn: the folder for its data, weights and reports (rerun to resume)")
+    ap.add_argument("--quick", action="store_true", help="--learn: a tiny run (the tests')")
     ap.add_argument("--quick-width", type=int, default=64)
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
@@ -441,6 +446,12 @@ def main(argv=None) -> None:
         return
     if args.pretrain:
         from .bench_pretrain import run
+        run(args)
+        return
+    if args.learn:
+        if not args.out:
+            ap.error("--learn needs --out DIR (its data, weights and reports)")
+        from .bench_learn import run
         run(args)
         return
     info = backend()
