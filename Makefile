@@ -31,7 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench --sweep
 	$(BIN)/python -m simscatter.bench --integrator --width 128 --height 107 --spp 64 --seeds 8
 	$(BIN)/python -m simscatter.bench --series --width 128 --height 107 --spp 64 --seeds 4 --strip-rows 16
-	$(BIN)/python -m simscatter.bench --quality --record
+	$(BIN)/python -m simscatter.bench --quality
 	$(BIN)/python -m simscatter.bench --pretrain
 
 # The learning benchmark (BENCHMARKS.md "Learning"): renders its data, trains and scores the baseline U-Net,
@@ -42,9 +42,9 @@ bench-learn: $(STAMP)
 # One prepared check of the chosen variant (CUDA on a GPU, else LLVM; SIMSCATTER_VARIANT overrides): the
 # integrator's tests, region means against stored LLVM values, no recompile on a second capture, the
 # integrator benchmark at 30 ml, one full-size capture timed; JSON + Markdown in out/gpu-check/. <= 8 min on
-# a GPU; 17-27 min on 2 shared CPU cores (`python -m simscatter.gpu_check --quick`: ~1 min)
+# a GPU; 17-27 min on 2 shared CPU cores (`python -m simscatter.bench.gpu_check --quick`: ~1 min)
 gpu-check: $(STAMP)
-	$(BIN)/python -m simscatter.gpu_check
+	$(BIN)/python -m simscatter.bench.gpu_check
 
 clean:
 	rm -rf $(VENV) demo-out build *.egg-info

@@ -14,12 +14,11 @@ from pathlib import Path
 
 import click
 
+from ._errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, one_line, report
 from .config import QUALITY_PRESETS, SpecError
 
 QUALITY_CHOICES = tuple(QUALITY_PRESETS)
 
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
 #: measured in BENCHMARKS.md (scalar variant, turbid tank render, Mie plugin vs built-in hg)
 SCALAR_MIE_SLOWDOWN = 80
 
@@ -41,8 +40,7 @@ def _parse_crop(text: str) -> tuple[int, int]:
 
 
 def _fail(msg: str) -> None:
-    click.echo(f"simscatter: error: {msg}", err=True)
-    sys.exit(EXIT_BAD_INPUT)
+    sys.exit(report(msg))
 
 
 def bad_input_is_exit_2(fn):
@@ -50,10 +48,8 @@ def bad_input_is_exit_2(fn):
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except SpecError as exc:
-            _fail(str(exc))
-        except OSError as exc:
-            _fail(f"{exc.strerror or exc}: {exc.filename}" if exc.filename else str(exc))
+        except (SpecError, OSError) as exc:
+            _fail(one_line(exc))
     return wrapper
 
 

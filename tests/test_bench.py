@@ -5,7 +5,7 @@ import re
 
 @pytest.mark.slow
 def test_bench_runs_and_reports_the_split(capsys, variant):
-    from simscatter.bench import main
+    from simscatter.bench.cli import main
     main(["--width", "16", "--height", "14", "--spp", "4"])
     out = capsys.readouterr().out
     for stage in ("scene_build", "stokes_render", "ground_truth", "write", "naive"):
@@ -16,7 +16,7 @@ def test_bench_runs_and_reports_the_split(capsys, variant):
 
 @pytest.mark.slow
 def test_integrator_bench_reports_every_integrator(capsys, variant):
-    from simscatter.bench import INTEGRATORS, main
+    from simscatter.bench.cli import INTEGRATORS, main
     main(["--integrator", "--width", "12", "--height", "10", "--spp", "4", "--doses", "30"])
     out = capsys.readouterr().out
     rows = [l for l in out.splitlines() if l.startswith("| 30 |")]
@@ -29,16 +29,16 @@ def test_integrator_bench_reports_every_integrator(capsys, variant):
 
 
 def test_integrator_bench_needs_two_seeds(capsys):
-    from simscatter.bench import main
-    with pytest.raises(SystemExit) as exc:
-        main(["--integrator", "--seeds", "1"])
-    assert exc.value.code == 2 and "--seeds must be at least 2" in capsys.readouterr().err
+    from simscatter.bench.cli import main
+    assert main(["--integrator", "--seeds", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("simscatter: error: --seeds must be at least 2") and err.count("\n") == 1
 
 
 def test_rel_noise_recovers_a_known_noise():
     """Renders = 2.0 + Gaussian noise of sigma 0.3 (0.15 relative) in one region, 0.6 in the other."""
     import numpy as np
-    from simscatter.bench import _rel_noise
+    from simscatter.bench.cli import _rel_noise
     rng = np.random.default_rng(0)
     mask = np.zeros((60, 80), bool)
     mask[:, :40] = True

@@ -1,9 +1,9 @@
-"""bench --quality (simscatter/bench_quality.py): its evaluation on one window at a tiny sample
+"""bench --quality (simscatter/bench/quality.py): its evaluation on one window at a tiny sample
 count, and the time model per full-size capture."""
 import numpy as np
 import pytest
 
-from simscatter import bench_quality as BQ
+from simscatter.bench import quality as BQ
 
 
 @pytest.mark.requires_jit

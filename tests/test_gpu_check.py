@@ -1,6 +1,6 @@
 """The GPU path's known costs, checked on whichever JIT variant runs the tests (LLVM here): no new
 kernel for a capture with another dose, pose and seed; renders past Mitsuba's samples-per-launch
-limit split into passes; and ``make gpu-check`` (simscatter/gpu_check.py) itself."""
+limit split into passes; and ``make gpu-check`` (simscatter/bench/gpu_check.py) itself."""
 from __future__ import annotations
 
 import json
@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from simscatter import gpu_check
+from simscatter.bench import gpu_check
 from simscatter.render import stokes
 
 
@@ -108,7 +108,7 @@ def test_bad_input_is_one_line_exit_2(argv, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_gpu_check_quick_runs_end_to_end(jit, tmp_path, capsys):
-    """``python -m simscatter.gpu_check --quick`` on this variant: PASS, its JSON and Markdown,
+    """``python -m simscatter.bench.gpu_check --quick`` on this variant: PASS, its JSON and Markdown,
     and the last line in the stated form."""
     assert gpu_check.main(["--quick", "--out", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.strip().splitlines()

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from simscatter import reference as R
+from simscatter.bench.references import render_window
 
 
 def _z(diff: np.ndarray) -> float:
@@ -43,7 +44,7 @@ def test_a_short_fresh_render_matches_the_reference_within_its_noise(variant):
     """A 64-spp render of the window at 30 ml on its own (the reference's 30 ml came from a dose
     series pass): per region, the mean differences of S0, S1 and S2 are within their standard error."""
     w = R.window("vase_resin")
-    img, _ = R.render_window(w, 64, seed=123, doses_ml=(30.0,))
+    img, _ = render_window(w, 64, seed=123, doses_ml=(30.0,))
     ref = R.load(w.name)
     r = 0.5 * (ref.a[ref.dose_index(30.0)] + ref.b[ref.dose_index(30.0)])
     for region in ref.regions():

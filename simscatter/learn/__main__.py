@@ -9,24 +9,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..config import SpecError
-
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse's usage errors as the project's one line ``simscatter: error: ...``, exit 2."""
-
-    def error(self, message):
-        sys.stderr.write(f"simscatter: error: {message} (see '{self.prog} --help')\n")
-        sys.exit(EXIT_BAD_INPUT)
+from .._errors import EXIT_INTERRUPTED, ArgumentParser, exit_code_of_bad_input
 
 
 def parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m simscatter.learn", description="Train the baseline U-Net on a dataset in the "
+    p = ArgumentParser(prog="python -m simscatter.learn", description="Train the baseline U-Net on a dataset in the "
                 "MuS-Polar3D layout (PyTorch, CPU).")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
     t = sub.add_parser("train", help="train a network; writes one weights file (and OUT.ckpt to resume)",
                        description="Train a U-Net for descattering or normals; rerun the same command to resume.")
     t.add_argument("--dataset", required=True, help="folder in the MuS-Polar3D layout (MuS-Polar3D_Mat/...)")
@@ -50,6 +39,7 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+@exit_code_of_bad_input
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     out = args.out
@@ -60,13 +50,6 @@ def main(argv=None) -> int:
                        lr=args.lr, seed=args.seed, width=args.width, depth=args.depth, norm=args.norm,
                        init=args.init, names=names, split=args.split, threads=args.threads,
                        log=lambda line: print(line, flush=True), checkpoint_every=args.checkpoint_every)
-    except SpecError as exc:
-        sys.stderr.write(f"simscatter: error: {exc}\n")
-        return EXIT_BAD_INPUT
-    except OSError as exc:
-        msg = f"{exc.strerror or exc}: {exc.filename}" if exc.filename else str(exc)
-        sys.stderr.write(f"simscatter: error: {msg}\n")
-        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         from .train import checkpoint_path
         sys.stderr.write(f"simscatter: interrupted; rerun the same command to resume from {checkpoint_path(out)}\n")

@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import reference as R
-from .config import QUALITY_PRESETS
-from .quality import preset_line, region_quality, sensor_relative_noise
+from .. import reference as R
+from . import references
+from ..config import QUALITY_PRESETS
+from ..quality import preset_line, region_quality, sensor_relative_noise
 
 #: the crop's margin around the window [px] at full pitch (context for the denoiser)
 MARGIN_X_PX, MARGIN_Y_PX = 32, 28
@@ -53,7 +54,7 @@ def _options(den: str) -> tuple[str, str] | None:
 
 
 def _denoise(img: np.ndarray, den: str) -> np.ndarray:
-    from .denoise import denoise_stokes
+    from ..denoise import denoise_stokes
     d = _options(den)
     return img if d is None else denoise_stokes(img, "oidn", *d)
 
@@ -63,11 +64,11 @@ def _crop_renders(win, spp: int, seed: int, overrides: dict | None = None, full_
     the window's place (x, y) in the rendered crop."""
     doses = (0.0,) + PASS_DOSES_ML
     if full_frame:
-        spec = R.spec_of(win).with_overrides(overrides or {})
-        imgs, cpu = R.render_window(win, spp, seed, doses, overrides, 0, 0, spec.width_px, spec.height_px)
+        spec = references.spec_of(win).with_overrides(overrides or {})
+        imgs, cpu = references.render_window(win, spp, seed, doses, overrides, 0, 0, spec.width_px, spec.height_px)
         at = (win.x_px // R.PREVIEW_BLOCK, win.y_px // R.PREVIEW_BLOCK)
     else:
-        imgs, cpu = R.render_window(win, spp, seed, doses, overrides, win.x_px - MARGIN_X_PX,
+        imgs, cpu = references.render_window(win, spp, seed, doses, overrides, win.x_px - MARGIN_X_PX,
                                     win.y_px - MARGIN_Y_PX, R.WINDOW_W_PX + 2 * MARGIN_X_PX,
                                     R.WINDOW_H_PX + 2 * MARGIN_Y_PX)
         at = (MARGIN_X_PX, MARGIN_Y_PX)
@@ -153,10 +154,10 @@ def _full_size_costs(spp_probe: int, log) -> dict:
     """Seconds of a full-size capture's parts at ``spp_probe`` (warm kernels), and the denoiser's
     seconds per full-size render for each variant: {"clean_s", "turbid_s", "pass_s", "fixed_s",
     "denoise_s": {label: s}}; render seconds scale with spp, the rest does not."""
-    from ._paths import data_dir
-    from .config import load_scene, plain_render
-    from .materials import load_material
-    from .simulate import Shot
+    from .._paths import data_dir
+    from ..config import load_scene, plain_render
+    from ..materials import load_material
+    from ..simulate import Shot
     spec = load_scene(data_dir("scenes") / f"{R.SCENE}.toml").with_overrides(plain_render(spp_probe))
     material = load_material(spec.object.material)
     sample, total, write_s = _timed_capture(spec, material, warm=spec.with_overrides({"render.spp": 1}))
@@ -190,8 +191,8 @@ def _full_size_costs(spp_probe: int, log) -> dict:
 def _timed_capture(spec, material, warm=None):
     """A 30 ml capture with its clean reference, written to a temporary folder, after a warm-up
     capture of ``warm`` (default ``spec``): (the sample, its seconds in all, the writing's seconds)."""
-    from .capture import capture
-    from .writers.mus_polar3d import write_samples
+    from ..capture import capture
+    from ..writers.mus_polar3d import write_samples
     capture(warm or spec, material, "front", 30.0, k=3, seed=1)
     t0 = time.perf_counter()
     sample, clean = capture(spec, material, "front", 30.0, k=3, seed=2)
@@ -230,15 +231,15 @@ def _preset_setting(name: str) -> tuple[int, str, bool]:
 def run(args, log=print) -> dict:
     """The quality benchmark; prints Markdown; with ``args.record`` writes render/data/quality.json
     and denoise_bias.json."""
-    from ._paths import data_dir
-    from .config import load_scene
-    from .simulate import backend, sensor_noise
+    from .._paths import data_dir
+    from ..config import load_scene
+    from ..simulate import backend, sensor_noise
     info = backend()
     names = args.windows or R.available()
     missing = [n for n in names if n not in R.available()]
     if missing or not names:
         raise SystemExit(f"bench --quality: no reference for {', '.join(missing) or 'any window'}; render them "
-                         "first: python -m simscatter.bench --quality-reference")
+                         "first: python -m simscatter.bench --quality-reference --record")
     windows = [R.window(n) for n in names]
     base = load_scene(data_dir("scenes") / f"{R.SCENE}.toml")
     noise = sensor_noise(base.with_overrides({"camera.noise": "sensor"}))
@@ -325,7 +326,7 @@ def run(args, log=print) -> dict:
 
 def _preview_minutes(base, log) -> float:
     """Minutes of one preview capture (its own frame, clean + 30 ml + the rest), measured warm."""
-    from .materials import load_material
+    from ..materials import load_material
     spec = base.with_overrides({"render.quality": "preview"})
     _, s, _ = _timed_capture(spec, load_material(spec.object.material))
     log(f"  preview capture ({spec.width_px}x{spec.height_px}): {s:.1f} s")
@@ -333,8 +334,8 @@ def _preview_minutes(base, log) -> float:
 
 
 def _write_record(record: dict, log) -> None:
-    from ._atomic import atomic_path
-    from .denoise import BIAS_FILE
+    from .._atomic import atomic_path
+    from ..denoise import BIAS_FILE
     data = Path(str(resources.files("simscatter.render"))) / "data"
     bias = {"setup": "region-mean biases of denoised settings against the converged reference windows "
                      "(python -m simscatter.bench --quality --record)",
@@ -357,7 +358,9 @@ def render_references(args, log=print) -> None:
     names = args.windows or [w.name for w in R.WINDOWS]
     for n in names:
         R.window(n)     # unknown names fail before anything renders
+    out = None if args.record else Path(args.out)
     for n in names:
         t0 = time.perf_counter()
-        path = R.render_reference(R.window(n), args.reference_spp, log=log)
+        path = references.render_reference(R.window(n), args.reference_spp, log=log,
+                                           out=None if out is None else out / R.FILE.format(n))
         log(f"{n}: written to {path} ({time.perf_counter() - t0:.0f} s)")

@@ -17,16 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ._paths import data_dir
+from .._paths import data_dir
 
 SCENE = "mus_polar3d"
 CROP = (256, 256)
 
 
 def _pretrain(out: Path, count: int, doses_per_config: int, crop, seed: int, executor, objects: str):
-    from .config import load_scene
-    from .sweep.plan import parse_objects, plan_pretrain
-    from .sweep.run import run_plan
+    from ..config import load_scene
+    from ..sweep.plan import parse_objects, plan_pretrain
+    from ..sweep.run import run_plan
     scene = data_dir("scenes") / f"{SCENE}.toml"
     spec = load_scene(scene)
     plan = plan_pretrain(str(scene), parse_objects(objects, spec.object.material, seed), count=count,
@@ -69,11 +69,11 @@ def contact_sheet(path: Path, n: int = 16, seed: int = 7) -> Path:
     import matplotlib.pyplot as plt
     import scipy.io
 
-    from ._atomic import atomic_path
-    from .config import load_scene
-    from .sweep.executors import InProcess
-    from .sweep.plan import parse_objects, plan_sweep
-    from .sweep.run import run_plan
+    from .._atomic import atomic_path
+    from ..config import load_scene
+    from ..sweep.executors import InProcess
+    from ..sweep.plan import parse_objects, plan_sweep
+    from ..sweep.run import run_plan
     scene = data_dir("scenes") / f"{SCENE}.toml"
     spec = load_scene(scene)
     objects = parse_objects(f"procedural:{n}", spec.object.material, seed)
@@ -106,8 +106,8 @@ def contact_sheet(path: Path, n: int = 16, seed: int = 7) -> Path:
 
 
 def run(args) -> None:
-    from .simulate import backend
-    from .sweep import executors
+    from ..simulate import backend
+    from ..sweep import executors
     info = backend()
     one, pool = executors.InProcess(), executors.ProcessPool(2)
     settings = [("full frames", 2, 1, one), ("full frames", 6, 6, one),

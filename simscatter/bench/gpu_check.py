@@ -11,7 +11,7 @@ its disk cache: ``drjit.detail.launch_stats``):
    than the reference's, so that the check is a test on LLVM too);
 3. a second capture with another dose, pose, view and seed compiles no new kernel (Dr.Jit's kernel
    history: every kernel it launches was launched by the first);
-4. the integrator benchmark at one dose (:func:`simscatter.bench._integrator_runs`);
+4. the integrator benchmark at one dose (:func:`simscatter.bench.cli._integrator_runs`);
 5. one full-size capture (clean reference, sample, ground truth, written in the dataset layout),
    timed end to end with its stage split, samples per second and peak memory (Dr.Jit's allocation
    watermark: GPU memory on CUDA, host memory on LLVM, and the process's peak RSS).
@@ -23,7 +23,6 @@ Writes ``gpu_check_<variant>.json`` and ``gpu_check_<variant>.md`` (a section fo
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import datetime
 import gc
@@ -41,8 +40,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-REFERENCE = Path(__file__).resolve().parent / "render" / "data" / "gpu_check_reference.json"
+from .._errors import ArgumentParser, exit_code_of_bad_input
+from ..config import SpecError
+from . import code_commit
+
+ROOT = Path(__file__).resolve().parents[2]
+REFERENCE = ROOT / "simscatter" / "render" / "data" / "gpu_check_reference.json"
 #: the fixed small render of the region means: default rig, front view, camera noise off
 REF_SIZE_PX, REF_SPP, REF_DOSE_ML = (64, 54), 16, 30.0
 REF_SEEDS, CHECK_SEEDS = range(1001, 1017), range(1, 17)
@@ -53,18 +56,9 @@ TESTS = "white_furnace or unbiased_against_volpath"
 QUICK_TESTS = "white_furnace or (unbiased_against_volpath and 30)"
 
 
-class UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
-
-
 def _default_spec(overrides: dict | None = None):
-    from ._paths import data_dir
-    from .config import load_scene, plain_render
+    from .._paths import data_dir
+    from ..config import load_scene, plain_render
     spec = load_scene(data_dir("scenes") / "mus_polar3d.toml").with_overrides(plain_render(64))
     return spec.with_overrides(overrides) if overrides else spec
 
@@ -73,7 +67,7 @@ def _default_spec(overrides: dict | None = None):
 def kernel_counts(out: dict):
     """Fill ``out`` with the Dr.Jit launches, compiled kernels (hard misses), kernels loaded from
     the disk cache (soft misses) and wall seconds of the block."""
-    from .render.jitstats import launch_stats
+    from ..render.jitstats import launch_stats
     a, t0 = launch_stats(), time.perf_counter()
     try:
         yield out
@@ -110,8 +104,8 @@ def run_tests(variant: str, quick: bool) -> dict:
 def region_means(seeds) -> np.ndarray:
     """(len(seeds), regions, channels) means of S0, S1, S2 over the object and the backdrop of the
     fixed small render, one row per seed."""
-    from .materials import load_material
-    from .simulate import Shot
+    from ..materials import load_material
+    from ..simulate import Shot
     spec = _default_spec({"render.width_px": REF_SIZE_PX[0], "render.height_px": REF_SIZE_PX[1],
                           "camera.noise": "off"})
     shot = Shot(spec, load_material(spec.object.material), "front", REF_DOSE_ML)
@@ -136,21 +130,13 @@ def compare_means(values: np.ndarray, ref: dict) -> dict:
             "regions": table}
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def record_reference(info) -> dict:
     values = region_means(REF_SEEDS)
-    ref = {"what": "region means of S0, S1, S2 (rows: object, backdrop) of simscatter.gpu_check's fixed render",
+    ref = {"what": "region means of S0, S1, S2 (rows: object, backdrop) of simscatter.bench.gpu_check's fixed render",
            "scene": "scenes/mus_polar3d.toml, front view, camera noise off", "width_px": REF_SIZE_PX[0],
            "height_px": REF_SIZE_PX[1], "spp": REF_SPP, "dose_ml": REF_DOSE_ML, "seeds": list(REF_SEEDS),
            "variant": info.variant, "mitsuba": info.mitsuba_version, "drjit": info.drjit_version,
-           "commit": _commit(), "date": datetime.date.today().isoformat(),
+           "commit": code_commit(), "date": datetime.date.today().isoformat(),
            "mean": values.mean(0).tolist(), "standard_error": (values.std(0, ddof=1) / np.sqrt(len(values))).tolist(),
            "per_seed": values.tolist()}
     REFERENCE.write_text(json.dumps(ref, indent=1) + "\n")
@@ -165,9 +151,9 @@ def second_capture_kernels(width_px: int = 32, height_px: int = 27, spp: int = 4
     the first did not (hash, operations): each would be a compile.
     Garbage is collected before each capture so that both see the same live Mitsuba objects (shape
     pointers reach simscatter_tank's kernel as literals: render/tank.py)."""
-    from .capture import capture
-    from .materials import load_material
-    from .render.jitstats import jit_kernels
+    from ..capture import capture
+    from ..materials import load_material
+    from ..render.jitstats import jit_kernels
     spec = _default_spec({"render.width_px": width_px, "render.height_px": height_px, "render.spp": spp})
     material = load_material(spec.object.material)
     runs = []
@@ -186,8 +172,8 @@ def second_capture_kernels(width_px: int = 32, height_px: int = 27, spp: int = 4
 
 # -- 4. the integrator benchmark ---------------------------------------------------------------
 def integrator_bench(quick: bool, dose_ml: float = 30.0) -> dict:
-    from .bench import INTEGRATORS, _integrator_runs
-    from .materials import load_material
+    from .cli import INTEGRATORS, _integrator_runs
+    from ..materials import load_material
     w, h, spp, n_seeds = (64, 54, 16, 2) if quick else (128, 107, 64, 4)
     spec = _default_spec({"render.width_px": w, "render.height_px": h, "camera.noise": "off"})
     runs = _integrator_runs(spec, load_material(spec.object.material), dose_ml, INTEGRATORS, spp,
@@ -202,10 +188,10 @@ def integrator_bench(quick: bool, dose_ml: float = 30.0) -> dict:
 
 # -- 5. the full-size capture ------------------------------------------------------------------
 def full_capture(info, quick: bool, dose_ml: float = 30.0, seed: int = 5) -> dict:
-    from .capture import capture
-    from .render.jitstats import peak_memory_mib, reset_peak_memory
-    from .materials import load_material
-    from .writers.mus_polar3d import write_sample
+    from ..capture import capture
+    from ..render.jitstats import peak_memory_mib, reset_peak_memory
+    from ..materials import load_material
+    from ..writers.mus_polar3d import write_sample
     spec = _default_spec({"render.width_px": 128, "render.height_px": 107, "render.spp": 16} if quick else None)
     material = load_material(spec.object.material)
     reset_peak_memory()
@@ -278,28 +264,28 @@ def markdown(r: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+@exit_code_of_bad_input
 def main(argv=None) -> int:
-    ap = _Parser(prog="python -m simscatter.gpu_check", description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog="python -m simscatter.bench.gpu_check", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shrink the tests, the benchmark and the capture")
     ap.add_argument("--out", default="out/gpu-check", help="folder for the JSON and the Markdown table")
     ap.add_argument("--record-reference", action="store_true",
                     help="render the reference seeds (LLVM only) and rewrite render/data/gpu_check_reference.json")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise SpecError(f"--out {out} is not a folder")
+    from ..render import variant
     try:
-        args = ap.parse_args(argv)
-        out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise UsageError(f"--out {out} is not a folder")
-        from .render import variant
         info = variant.setup()
-        if not info.is_jit:
-            raise UsageError(f"the {info.variant} variant cannot run simscatter_tank; the check needs LLVM or CUDA")
-        if args.record_reference and not info.variant.startswith("llvm"):
-            raise UsageError(f"--record-reference stores LLVM values; this process runs {info.variant}")
-        if not args.record_reference and not REFERENCE.is_file():
-            raise UsageError(f"no reference values at {REFERENCE}; record them with --record-reference on LLVM")
-    except (UsageError, RuntimeError) as exc:
-        print(f"simscatter: error: {exc}", file=sys.stderr)
-        return 2
+    except RuntimeError as exc:
+        raise SpecError(str(exc)) from None
+    if not info.is_jit:
+        raise SpecError(f"the {info.variant} variant cannot run simscatter_tank; the check needs LLVM or CUDA")
+    if args.record_reference and not info.variant.startswith("llvm"):
+        raise SpecError(f"--record-reference stores LLVM values; this process runs {info.variant}")
+    if not args.record_reference and not REFERENCE.is_file():
+        raise SpecError(f"no reference values at {REFERENCE}; record them with --record-reference on LLVM")
     if args.record_reference:
         ref = record_reference(info)
         print(f"recorded {REFERENCE} ({ref['variant']}, seeds {ref['seeds'][0]}-{ref['seeds'][-1]}, commit {ref['commit']})")
@@ -307,8 +293,8 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     r = {"variant": info.variant, "reason": info.reason, "mitsuba": info.mitsuba_version, "drjit": info.drjit_version,
-         "device": _device(info), "date": datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), "commit": _commit(),
-         "quick": args.quick, "command": "make gpu-check" if not args.quick else "python -m simscatter.gpu_check --quick"}
+         "device": _device(info), "date": datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), "commit": code_commit(),
+         "quick": args.quick, "command": "make gpu-check" if not args.quick else "python -m simscatter.bench.gpu_check --quick"}
     print(f"gpu-check: {info.variant} on {r['device']}", file=sys.stderr)
     print("gpu-check: 1/5 tests against volpath and the white furnace", file=sys.stderr)
     r["tests"] = run_tests(info.variant, args.quick)

@@ -17,13 +17,14 @@ import time
 
 import numpy as np
 
-from . import polar
-from ._paths import data_dir
-from .capture import capture
-from .config import load_scene, plain_render
-from .materials import load_material
-from .medium import coefficients
-from .simulate import Shot, backend
+from .. import polar
+from .._paths import data_dir
+from ..capture import capture
+from .._errors import ArgumentParser, exit_code_of_bad_input
+from ..config import SpecError, load_scene, plain_render
+from ..materials import load_material
+from ..medium import coefficients
+from ..simulate import Shot, backend
 
 
 def _default_scene():
@@ -33,13 +34,13 @@ def _default_scene():
 
 def _polarizer_extra(shot: Shot, theta_deg: float) -> dict:
     """The naive capture's scene changes: plain volpath, a polarizer sheet just in front of the camera."""
-    from .simulate import polarizer_sheet
+    from ..simulate import polarizer_sheet
     return {"integrator": {"type": "volpath", "max_depth": shot.spec.render.max_depth},
             "analyzer": polarizer_sheet(shot.camera.origin_m[2] - 0.01, theta_deg, 0.005)}
 
 
 def _naive(spec, material, dose_ml, spp, seed):
-    from .simulate import render_film
+    from ..simulate import render_film
     t0 = time.perf_counter()
     shot = Shot(spec, material, "front", dose_ml)
     images = []
@@ -53,7 +54,7 @@ def _naive(spec, material, dose_ml, spp, seed):
 def _efficiency(spec, material, dose_ml, spp):
     """Noise of I_0 at equal spp: from the Stokes render vs through a polarizer sheet (theta = 0).
     Returns (ours, naive) relative per-pixel noise over the whole frame."""
-    from .simulate import LUMINANCE, render_film
+    from ..simulate import LUMINANCE, render_film
     shot = Shot(spec, material, "front", dose_ml)
     ours = shot.scene(albedo=False, spp=spp)
     a, b = (polar.four_angles(shot.render(ours, s))[..., 0] for s in (21, 22))
@@ -64,7 +65,7 @@ def _efficiency(spec, material, dose_ml, spp):
 
 
 def _ours(spec, material, dose_ml, seed, out):
-    from .writers.mus_polar3d import write_sample
+    from ..writers.mus_polar3d import write_sample
     t0 = time.perf_counter()
     sample, _ = capture(spec, material, "front", dose_ml, k=3, seed=seed, clean_reference=False)
     t1 = time.perf_counter()
@@ -104,7 +105,7 @@ def _integrator_runs(spec, material, dose_ml, integrators, spp, seeds=(11, 12, 1
     (:func:`_rel_noise`), the same from each disjoint pair of seeds (``*_pairs``: the measurement's
     own spread) and the region means. CPU seconds (every thread of the process) stay comparable
     when other work shares the machine; wall-clock seconds do not."""
-    from .simulate import tank_integrator
+    from ..simulate import tank_integrator
     shots = {}
     for label, integrator, switches in integrators:
         shot = Shot(spec.with_overrides({"render.integrator": integrator}), material, "front", dose_ml)
@@ -175,17 +176,16 @@ def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
     S0 images (seed, dose, h, w); ``rows``: a full-width strip of that many rows (full pixel pitch)."""
     shot = Shot(spec, material, "front", doses[0])
     mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
-    extra = None
-    if rows:
-        from .reference import crop_extra
+    if rows:   # a crop of the frame: its own pixels (Mitsuba's film crop)
         top = (mask.shape[0] - rows) // 2
-        extra = crop_extra(shot, spp, 0, top, mask.shape[1], rows)
+        spec = spec.with_overrides({"render.crop_px": [0, top, mask.shape[1], rows]})
+        shot = Shot(spec, material, "front", doses[0])
         mask = mask[top: top + rows]
     # label -> (scene, S0 images (doses, h, w) of a seed): the pass, then each dose's own render
-    scenes = {"pass": (shot.series_scene(doses, spp=spp, extra=extra),
+    scenes = {"pass": (shot.series_scene(doses, spp=spp),
                        lambda sc, seed: Shot.render_series(sc, seed, spp)[..., 0])}
     for d in doses:
-        scenes[d] = (Shot(spec, material, "front", d).scene(spp=spp, extra=extra),
+        scenes[d] = (Shot(spec, material, "front", d).scene(spp=spp),
                      lambda sc, seed: Shot.render(sc, seed, spp)[None, ..., 0])
     for sc, render in scenes.values():   # warm-up: kernels compiled and cached
         render(sc, 1)
@@ -291,8 +291,8 @@ def _veiling_dop(spec, material, dose_ml, seed) -> float:
 
 
 def _sweep_run(spec_path, overrides, executor, out, objects="sphere,vase", views=("front", "left")):
-    from .sweep.plan import parse_objects, plan_sweep
-    from .sweep.run import run_plan
+    from ..sweep.plan import parse_objects, plan_sweep
+    from ..sweep.run import run_plan
     plan = plan_sweep(str(spec_path), parse_objects(objects, "resin"), views=list(views), base_overrides=overrides,
                       global_seed=1)
     t0 = time.perf_counter()
@@ -319,7 +319,7 @@ def _sweep_bench(args) -> None:
     """Sweep throughput: captures per hour (quick quality measured; the default quality extrapolated
     from the measured bench size by pixels x spp), the saving from reusing the clean capture and the
     ground truth across doses, 1 vs 2 workers, and the full twin's time on this machine."""
-    from .sweep import executors
+    from ..sweep import executors
     info = backend()
     scene = data_dir("scenes") / "mus_polar3d.toml"
     base = _default_scene()
@@ -382,8 +382,9 @@ def _sweep_bench(args) -> None:
           f"{samples * q_reused / 3600:.2f} h at the quick quality ({qw}x{qh}, {qspp} spp).\n")
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+@exit_code_of_bad_input
+def main(argv=None) -> int:
+    ap = ArgumentParser(prog="python -m simscatter.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--height", type=int, default=214)
     ap.add_argument("--spp", type=int, default=64)
@@ -403,7 +404,8 @@ def main(argv=None) -> None:
     ap.add_argument("--quality", action="store_true",
                     help="the quality table instead: every setting and preset against the converged reference windows")
     ap.add_argument("--quality-reference", action="store_true",
-                    help="render the converged reference windows (two halves each) into render/data/")
+                    help="render the converged reference windows (two halves each); with --record into render/data/, "
+                         "else into --out")
     ap.add_argument("--windows", type=lambda v: [x for x in v.split(",") if x], default=None,
                     help="--quality, --quality-reference: the reference windows (default: all)")
     ap.add_argument("--reference-spp", type=int, default=10000, help="--quality-reference: spp of each half")
@@ -412,48 +414,52 @@ def main(argv=None) -> None:
     ap.add_argument("--quality-probe-spp", type=int, default=4,
                     help="--quality: spp of the full-size capture that the time per capture is scaled from")
     ap.add_argument("--record", action="store_true",
-                    help="--quality: write render/data/quality.json and denoise_bias.json")
+                    help="--quality: write render/data/quality.json and denoise_bias.json (what later sidecars quote); "
+                         "--quality-reference: write the windows into render/data/")
     ap.add_argument("--pretrain", action="store_true",
                     help="pretraining throughput instead: full frames against 256x256 crops (dataset preset)")
     ap.add_argument("--sheet", help="--pretrain: also write a contact sheet of 16 procedural objects' crops here (PNG)")
     ap.add_argument("--learn", action="store_true",
                     help="the learning benchmark instead: render, train and score the baseline U-Net (needs --out; "
                          "about 70-90 min on 2 cores)")
-    ap.add_argument("--out", help="--learn: the folder for its data, weights and reports (rerun to resume)")
+    ap.add_argument("--out", help="--learn: the folder for its data, weights and reports (rerun to resume); "
+                                  "--quality-reference without --record: the folder for the windows' npz")
     ap.add_argument("--quick", action="store_true", help="--learn: a tiny run (the tests')")
     ap.add_argument("--quick-width", type=int, default=64)
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
     args = ap.parse_args(argv)
     if args.seeds < 2:
-        ap.error("--seeds must be at least 2 (the noise is the spread between seeds)")
+        raise SpecError("--seeds must be at least 2 (the noise is the spread between seeds)")
     if args.sweep:
         _sweep_bench(args)
-        return
+        return 0
     if args.integrator:
         _integrator_bench(args)
-        return
+        return 0
     if args.series:
         _series_bench(args)
-        return
+        return 0
+    if args.quality_reference and not (args.record or args.out):
+        raise SpecError("--quality-reference writes the shipped windows only with --record; else give --out DIR")
     if args.quality_reference:
-        from .bench_quality import render_references
+        from .quality import render_references
         render_references(args)
-        return
+        return 0
     if args.quality:
-        from .bench_quality import run
+        from .quality import run
         run(args)
-        return
+        return 0
     if args.pretrain:
-        from .bench_pretrain import run
+        from .pretrain import run
         run(args)
-        return
+        return 0
     if args.learn:
         if not args.out:
-            ap.error("--learn needs --out DIR (its data, weights and reports)")
-        from .bench_learn import run
+            raise SpecError("--learn needs --out DIR (its data, weights and reports)")
+        from .learn import run
         run(args)
-        return
+        return 0
     info = backend()
     spec = _default_scene().with_overrides(
         {"render.width_px": args.width, "render.height_px": args.height, "render.spp": args.spp})
@@ -462,7 +468,7 @@ def main(argv=None) -> None:
     if args.phase_child:
         spec = spec.with_overrides({"medium.phase": args.phase_child})
         print(json.dumps(_phase_cost_child(spec, material, args.dose_ml, seed)))
-        return
+        return 0
     with tempfile.TemporaryDirectory() as out:
         _ours(spec, material, args.dose_ml, seed, out)  # warm-up
         ours = _ours(spec, material, args.dose_ml, seed, out)
@@ -510,7 +516,4 @@ def main(argv=None) -> None:
         c = _noise(spec, material, 0.0, sampler, args.spp)
         t = _noise(spec, material, args.dose_ml, sampler, args.spp)
         print(f"| {sampler} | {c[0]:.3f} / {c[1]:.3f} | {t[0]:.3f} / {t[1]:.3f} |")
-
-
-if __name__ == "__main__":
-    main()
+    return 0

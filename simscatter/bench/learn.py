@@ -89,7 +89,7 @@ def _scene_file(d: Path, st: Settings) -> Path:
 
 def _test_objects(d: Path, st: Settings) -> Path:
     """An objects folder of procedural catalogue entries N .. N + k - 1 (never in P), as mesh files."""
-    from . import procedural
+    from .. import procedural
     folder = d / "test_objects"
     folder.mkdir(parents=True, exist_ok=True)
     rows = ["file,material,name"]
@@ -131,7 +131,7 @@ def render_data(d: Path, st: Settings, log=print) -> dict:
 
 def train_all(data: dict, wdir: Path, st: Settings, log=print) -> dict:
     """The six networks (module docstring) under ``wdir``; resumable from their checkpoints."""
-    from .learn.train import train
+    from ..learn.train import train
     wdir.mkdir(parents=True, exist_ok=True)
     common = dict(batch=st.batch, crop=st.train_crop, log=lambda m: log(f"    {m}"))
     w = {}
@@ -151,10 +151,10 @@ def train_all(data: dict, wdir: Path, st: Settings, log=print) -> dict:
 def score(dataset: Path, methods: list[str], predictors: list[str], out: Path) -> dict:
     """{method: (PSNR dB, SSIM)} over the 10-60 ml samples, {predictor: mean angular error deg} on the
     raw images, and the number of objects."""
-    from .descatter import evaluate as ev
-    from .descatter.methods import load_method
-    from .descatter.sfp import PREDICTORS
-    from .table3 import rows_from
+    from ..descatter import evaluate as ev
+    from ..descatter.methods import load_method
+    from ..descatter.sfp import PREDICTORS
+    from ..table3 import rows_from
     ms = [load_method(m) for m in methods]
     res = ev.evaluate(dataset, ms, [], out / "descatter", heatmaps=0, log=lambda m: None)
     rows, _, _ = rows_from(res.image_rows, [m.name for m in ms])
