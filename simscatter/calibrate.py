@@ -354,7 +354,7 @@ def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9,
                     cap, _ = capture(s_q, mat, v, d_ref, k=1, seed=seed, reference=ref)
                 eff_spp = int(cap.metadata["spp"])  # the sampler's (stratified rounds to a square)
                 mask = cap.ground_truth.mask
-                imgs = camera.analyzer_images(cap.stokes.astype(np.float64), spec.camera.extinction_ratio)
+                imgs = camera.micropolarizer_images(cap.stokes.astype(np.float64), spec.camera.extinction_ratio)
                 rows_b.append(mean_stokes(imgs, background_mask(mask)))
                 rows_o.append(float(mean_stokes(imgs, mask)[0]))
             bg[(o, v)][light] = np.array(rows_b)

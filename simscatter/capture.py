@@ -22,8 +22,9 @@ from .denoise import sidecar_entry as denoise_entry
 from .materials import MaterialSpec
 from .quality import preset_entry as quality_entry
 from .medium import MediumCoefficients
-from .simulate import GroundTruth, Shot, backend, develop, rendered_spec, scene_response
-from .simulate.shot import LUMINANCE
+from .camera import develop, scene_response, sensor_entry
+from .simulate import GroundTruth, Shot, backend, rendered_spec
+from .spectra import LUMINANCE
 from .writers import sidecar
 
 
@@ -129,7 +130,7 @@ def exposure_gain(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray 
     if spec.crop is not None:
         ref = frame_clean()
     try:
-        return camera.auto_gain(camera.analyzer_images(ref, spec.camera.extinction_ratio))
+        return camera.auto_gain(camera.micropolarizer_images(ref, spec.camera.extinction_ratio))
     except ValueError as exc:
         raise SpecError(f"camera.exposure = auto: {exc}") from None
 
@@ -249,12 +250,12 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
     images, raw, clean_images, clean_raw = develop_images(spec, stokes_all[0], clean_stokes, gain, seed, ks[0], reference)
     developed = [(images, raw)] + [develop(spec, st, gain, [seed, k, 1]) for st, k in zip(stokes_all[1:], ks[1:])]
 
-    sensor = sidecar.sensor_entry(spec, gain, render_spec.image_size_px,
+    sensor = sensor_entry(spec, gain, render_spec.image_size_px,
                                   camera.MOSAIC_ANGLES_DEG if developed[0][1] is not None else None)
     common = dict(obj=obj, shot=shot, placed=placed, seed=seed, spp=eff_spp, variant=info.variant,
                   camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
                   texture=texture_meta, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info),
-                  denoise=denoise_entry(spec.render, eff_spp),
+                  denoise=denoise_entry(spec.render, eff_spp, (spec.width_px, spec.height_px)),
                   quality=quality_entry(spec), crop=sidecar.crop_entry(spec, crop_placement, shot.margin_px))
 
     def meta(name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
@@ -266,7 +267,7 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
         name = f"{obj}_{view}_{k}"
         m = meta(name, coeffs, k, images)
         if multi:
-            m["series_pass"] = {"doses_ml": doses, "k": ks, "seed": seed, "note": SERIES_NOTE}
+            sidecar.add(m, "series_pass", {"doses_ml": doses, "k": ks, "seed": seed, "note": SERIES_NOTE})
         samples.append(Capture(name, images, clean_images, gt, m, t, raw,
                                stokes.astype(np.float32)))
     ref = None

@@ -144,7 +144,6 @@ def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, 
     import time
 
     from ._outdir import refuse_other_kind, writing
-    from .capture import capture_series, passes
     from .config import load_scene
     from .materials import load_material
     from .medium import check_dose
@@ -178,21 +177,17 @@ def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, 
     ks = {d: sample_index(d, spec.medium.dose_levels_ml, k) for d in doses}
     if len(set(ks.values())) != len(ks):
         raise SpecError(f"--dose-ml {dose_text}: two doses would get the same name")
+    if any((d > 0) != (kk > 0) for d, kk in ks.items()):
+        raise SpecError("--index: k = 0 is clean water (0 ml), every turbid dose has k >= 1")
     out = Path(out_dir)
     t0 = time.perf_counter()
     placement = None
     if crop_text is not None:   # placed before anything is written: an object too small for it is bad input
-        from .capture import object_name
-        from .simulate import Shot
-        from .simulate.crop import check_size, place_window
-        size = check_size(spec, _parse_crop(crop_text))
-        shot = Shot(spec, mat, view)
-        key = f"{object_name(label or shot.placed.label)}_{view}"
-        win = place_window(shot, size, spec.render.seed, key)
-        del shot
-        spec = spec.with_overrides({"render.crop_px": win.crop_px})
-        placement = win.to_dict()
+        from .object_view import place
+        from .simulate.crop import check_size
+        spec, placement = place(spec, mat, view, label, check_size(spec, _parse_crop(crop_text)), spec.render.seed)
 
+    from .object_view import Dose, render_object_view
     from .progress import Progress
     n_write = len(set(doses) | {0.0})
     img_w, img_h = spec.image_size_px
@@ -202,34 +197,28 @@ def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, 
         refuse_other_kind(out, "render")
         prog = Progress("render")
         seed_ = spec.render.seed
-        turbid = [d for d in doses if d > 0]
-        groups = passes(spec, turbid) if turbid else [[0.0]]
-        samples, clean = [], None
-        for group in groups:   # the first pass renders the clean reference, the others reuse it
-            caps, ref = capture_series(spec, mat, view, group, ks=[ks[d] for d in group], seed=seed_, label=label,
-                                       reference=clean, progress=prog, crop_placement=placement)
-            clean = clean or ref
-            samples += caps
-        if separate:
-            from .separation import add_separation
-            for cap in samples + [clean]:
-                if cap is not None:
-                    prog.note(f"rendering the diffuse/specular split of {cap.name}")
-                    add_separation(cap, spec, mat, view)
+        rendered = list(render_object_view(spec, mat, view, label=label, clean_seed=seed_,
+                                           doses=[Dose(ks[d], d, seed_) for d in doses if d > 0],
+                                           placement=placement, separate=separate, progress=prog))
+        for item in rendered:
+            if item.error is not None:
+                raise item.error
+        clean, samples = rendered[0].capture, [r.capture for r in rendered[1:]] or [rendered[0].capture]
         prog.note("writing")
         t1 = time.perf_counter()
         # all or none: a turbid sample never lands without its clean reference
-        written = write_samples(out, [c for c in [clean] + samples if c is not None], exr=exr)
+        written = write_samples(out, [r.capture for r in rendered], exr=exr)
         t_write = time.perf_counter() - t1
         if sheet:
             from . import contact_sheet
             for sample in samples:
                 written.append(contact_sheet.write(
-                    out / f"{sample.name}_sheet.png", sample, clean or sample,
+                    out / f"{sample.name}_sheet.png", sample, clean,
                     f"{sample.name}: {img_w}x{img_h}, {sample.metadata['spp']} spp, "
                     f"render.quality = {spec.render.quality}, denoise {spec.render.denoise}, seed {seed_}"))
     for p in written:
         click.echo(str(p))
+    tc = clean.timings_s
     for sample in samples:
         tm = sample.timings_s
         shared = sample.metadata.get("series_pass")
@@ -238,8 +227,8 @@ def render(scene_path, mesh, label, material, dose_text, k, view, quality, spp, 
         click.echo(f"{sample.name}: {img_w}x{img_h}, {sample.metadata['spp']} spp, "
                    f"dose {sample.metadata['dose_ml']:g} ml, mask {sample.metadata['mask_fraction']:.1%} of {where}; "
                    + (f"one pass with {', '.join(f'{d:g}' for d in shared['doses_ml'])} ml; " if shared else "")
-                   + f"build {tm['scene_build']:.2f} s, render {tm['stokes_render']:.2f} s + clean {tm['clean_render']:.2f} s, "
-                   f"ground truth {tm['ground_truth']:.2f} s, write {t_write:.2f} s, total {time.perf_counter() - t0:.2f} s")
+                   + f"build {tm['scene_build']:.2f} s, render {tm['stokes_render']:.2f} s + clean {tc['stokes_render']:.2f} s, "
+                   f"ground truth {tc['ground_truth']:.2f} s, write {t_write:.2f} s, total {time.perf_counter() - t0:.2f} s")
     if samples:
         from .quality import describe
         click.echo(describe(samples[0].metadata["quality"]))

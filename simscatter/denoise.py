@@ -117,26 +117,38 @@ def measured_bias() -> dict | None:
     return recorded(BIAS_FILE)
 
 
-def setting_label(spp: int, method: str, images: str, quality: str) -> str:
-    """The quality benchmark's name of a setting (its rows in ``denoise_bias.json``)."""
-    return f"{spp} spp, off" if method == "off" else f"{spp} spp, {method} {images} {quality}"
+#: the frames the quality benchmark measures on [px]: the full frame (its reference windows are crops
+#: of it at full pitch, so a crop's pixels are measured too) and the preview's quarter size
+MEASURED_FRAMES = {(1224, 1024): "", (306, 256): " (preview size)"}
 
 
-def sidecar_entry(render, spp: int) -> dict:
-    """The sidecar's ``denoise`` for a scene's ``render`` section at ``spp``: what was applied and the
-    biases the quality benchmark measured for this setting (None where it was not measured)."""
+def setting_label(spp: int, method: str, images: str, quality: str, frame_px=(1224, 1024)) -> str | None:
+    """The quality benchmark's name of a setting (its rows in ``denoise_bias.json``) at a frame of
+    ``frame_px`` (width, height); None for a frame it does not measure."""
+    size = MEASURED_FRAMES.get(tuple(frame_px))
+    if size is None:
+        return None
+    return (f"{spp} spp, off" if method == "off" else f"{spp} spp, {method} {images} {quality}") + size
+
+
+def sidecar_entry(render, spp: int, frame_px=(1224, 1024)) -> dict:
+    """The sidecar's ``denoise`` for a scene's ``render`` section at ``spp`` on a frame of ``frame_px``
+    (width, height; a crop's frame): what was applied and the biases the quality benchmark measured
+    for this setting at this frame size (None where it was not measured)."""
     method, images, quality = render.denoise, render.denoise_images, render.denoise_quality
     if method == "off":
         return {"method": "off"}
     from importlib.metadata import version
     from pyoidn.version import oidn_version
     measured = measured_bias()
-    label = setting_label(spp, method, images, quality)
-    bias = (measured or {}).get("settings", {}).get(label)
+    label = setting_label(spp, method, images, quality, frame_px)
+    bias = (measured or {}).get("settings", {}).get(label) if label else None
     what = ("the 0/60/120 deg analyzer images of each render as one colour image" if images == "three"
             else "the four 0/45/90/135 deg analyzer images of each render, one call each")
     return {"method": method, "library": f"Intel Open Image Denoise {oidn_version} (pyoidn {version('pyoidn')})",
             "filter": f"RT, hdr, quality {quality}, no auxiliary images", "images": images, "quality": quality,
             "applied_to": f"{what} (turbid and clean), before the sensor model",
-            "bias_measured": bias, "bias_setting": label,
+            "bias_measured": bias,
+            "bias_setting": label or f"{spp} spp, {method} {images} {quality} at {frame_px[0]}x{frame_px[1]} px "
+                                     "(not a frame size the quality benchmark measures)",
             "bias_source": "render/data/denoise_bias.json (python -m simscatter.bench --quality --record)"}

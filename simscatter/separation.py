@@ -8,12 +8,13 @@ the twin can render it. Three more renders of the sample's scene with the same s
 - the object as a perfect absorber: the rest alone (backscatter, backdrop, walls).
 
 Keys in the .mat, each (H, W, 4) float32, the four polarizer images through the sample's gain and
-micro-polarizers, without sensor noise, clipped to [0, 1] like the images:
+micro-polarizers, without sensor noise, clipped to [0, 1] like the images; each render goes through
+the sample's denoiser as the sample's own did (the sidecar's ``separation.rendered_as``):
 
     I_diffuse_render  = develop(S_diffuse_only - S_absorber)
     I_specular_render = develop(S_specular_only - S_absorber)
 
-The material model (Mitsuba's ``pplastic``) is linear in each reflectance, so in expectation
+The material model (Mitsuba's ``pplastic``) is linear in each reflectance, so in expectation (undenoised)
 I_diffuse_render + I_specular_render + develop(S_absorber) = the noiseless, unclipped images;
 each is a Monte Carlo estimate with its own noise (two renders' worth).
 """
@@ -23,7 +24,9 @@ import dataclasses
 
 import numpy as np
 
-from .simulate import Shot, absorber, develop
+from .camera import develop
+from .simulate import Shot, absorber
+from .writers import sidecar
 
 KEYS = ("I_diffuse_render", "I_specular_render")
 
@@ -36,7 +39,8 @@ CONVENTIONS = {
 
 
 def separation_stokes(spec, material, view: str, dose_ml: float, *, seed: int, spp: int) -> dict:
-    """The three Stokes renders {"diffuse", "specular", "absorber"}: (h, w, 4) each."""
+    """The three Stokes renders {"diffuse", "specular", "absorber"}: (h, w, 4) each, rendered as the
+    sample was (seed, spp, denoiser: :meth:`simscatter.simulate.Shot.render_as_sample`)."""
     shot = Shot(spec, material, view, dose_ml)
     variants = {  # (material, with the object's per-vertex albedo)
         "diffuse": (dataclasses.replace(material, specular_weight=0.0), True),
@@ -46,7 +50,7 @@ def separation_stokes(spec, material, view: str, dose_ml: float, *, seed: int, s
     stokes = {}
     for name, (mat, albedo) in variants.items():
         scene = shot.scene(material=mat, albedo=albedo, spp=spp)
-        stokes[name] = shot.trim(shot.render(scene, seed, spp))
+        stokes[name] = shot.render_as_sample(scene, seed)
         del scene
     return stokes
 
@@ -68,4 +72,5 @@ def add_separation(cap, spec, material, view: str) -> None:
     m = cap.metadata
     cap.separation = compute_separation(spec, material, view, m["dose_ml"], seed=m["seed"], spp=m["spp"],
                                         gain=m["sensor"]["gain_per_radiance"])
-    m["separation"] = {"keys": CONVENTIONS, "module": "simscatter/separation.py"}
+    sidecar.add(m, "separation", {"keys": CONVENTIONS, "module": "simscatter/separation.py",
+                                  "rendered_as": sidecar.rendered_as(m["seed"], m["spp"], spec.render)})

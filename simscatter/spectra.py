@@ -1,5 +1,8 @@
-"""Spectral data from colour-science's datasets: the CIE 1931 y-bar response and CIE illuminants.
+"""Spectral data: the luminance weights of linear sRGB, and from colour-science's datasets the CIE
+1931 y-bar response and CIE illuminants.
 
+- ``LUMINANCE``: Rec. 709 / sRGB luminance weights (Y of linear sRGB = CIE Y): a mesh's RGB colours as
+  the monochrome camera sees them, and the grayscale of Mitsuba's RGB ``stokes`` output.
 - ``cie_y_bar()``: the CIE 1931 2-degree colour-matching function y-bar (CIE 015:2018), 360-830 nm
   in 1 nm steps, from ``colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]``. Until this
   version the response was a 5 nm table copied by hand; it equals colour-science's values at those
@@ -19,10 +22,12 @@ import functools
 
 import numpy as np
 
+from .config import ILLUMINANTS  # noqa: F401 (lighting.spectrum: flat, or an illuminant of SDS_ILLUMINANTS)
+
 FLAT = "flat"
-#: lighting.spectrum choices: flat, or a CIE illuminant in colour-science's SDS_ILLUMINANTS
-from .config import ILLUMINANTS  # noqa: E402
 NORMALISED_AT_NM = 560.0
+#: Rec. 709 / sRGB luminance weights: Y of linear sRGB = CIE Y
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 @functools.cache

@@ -9,7 +9,7 @@ from simscatter.bench import quality as BQ
 @pytest.mark.requires_jit
 def test_the_denoiser_is_closer_to_the_reference_than_its_4_spp_render(variant):
     from simscatter.config import load_scene
-    from simscatter.simulate import sensor_noise
+    from simscatter.camera import sensor_noise
     spec = load_scene("mus_polar3d").with_overrides({"camera.noise": "sensor"})
     settings = {"4 spp, off": (4, "off", False), "4 spp, oidn three high": (4, "oidn three high", False)}
     res = BQ._evaluate([BQ.R.window("vase_resin")], settings, spec.camera.exposure_gain, sensor_noise(spec),

@@ -24,23 +24,23 @@ def _stokes_field(h, w, seed=0):
 
 def test_ideal_polarizers_reproduce_the_ideal_images_exactly():
     s = _stokes_field(12, 10)
-    assert np.array_equal(camera.analyzer_images(s, [math.inf] * 4), polar.four_angles(s))
+    assert np.array_equal(camera.micropolarizer_images(s, [math.inf] * 4), polar.four_angles(s))
 
 
 def test_finite_extinction_ratio_lowers_dop_by_the_closed_form():
     s = _stokes_field(12, 10)
     true = polar.dolp(s)
     for er in (300.0, 20.0, 2.0):
-        measured = polar.dolp(polar.stokes_from_images(camera.analyzer_images(s, er)))
+        measured = polar.dolp(polar.stokes_from_images(camera.micropolarizer_images(s, er)))
         assert measured == pytest.approx(true * camera.dolp_scale(er), rel=1e-9)
         assert camera.dolp_scale(er) == pytest.approx((er - 1) / (er + 1))
     # one leaky polarizer: only its own image changes, by the partial-polarizer law
-    imgs = camera.analyzer_images(s, [math.inf, 10.0, math.inf, math.inf])
+    imgs = camera.micropolarizer_images(s, [math.inf, 10.0, math.inf, math.inf])
     ideal = polar.four_angles(s)
     assert np.array_equal(imgs[..., [0, 2, 3]], ideal[..., [0, 2, 3]])
     assert imgs[..., 1] == pytest.approx(0.5 * (1.1 * s[..., 0] + 0.9 * s[..., 2]))
     with pytest.raises(ValueError, match=">= 1"):
-        camera.analyzer_images(s, 0.5)
+        camera.micropolarizer_images(s, 0.5)
 
 
 def test_mosaic_split_round_trip_is_exact_up_to_the_pixel_shifts():

@@ -18,7 +18,8 @@ def _scene(spec, extra=None, spp=None, dose=20.0):
 def test_four_angles_match_polarizer_renders(variant, quick_spec):
     """I_t from the one Stokes render equals a render through a real `polarizer` (theta = -t)."""
     from simscatter import polar
-    from simscatter.render.scene import camera_geometry, polarizer_sheet
+    from simscatter.camera import camera_geometry
+    from simscatter.render.scene import polarizer_sheet
     from simscatter.render.stokes import render_stokes
     spec = quick_spec.with_overrides({"render.width_px": 32, "render.height_px": 27})
     zc = camera_geometry(spec).origin_m[2]

@@ -116,13 +116,26 @@ def test_capture_records_the_denoiser_and_its_measured_bias(variant, quick_spec)
     assert off.metadata["denoise"] == {"method": "off"}
     d = on.metadata["denoise"]
     assert d["method"] == "oidn" and "Open Image Denoise" in d["library"]
-    # the biases the quality benchmark measured at this setting (4 spp is one of its sample counts)
-    assert d["bias_setting"] == "4 spp, oidn four high" and d["images"] == "four"
-    assert d["bias_measured"] == measured_bias()["settings"][d["bias_setting"]]
-    assert set(d["bias_measured"]["vase_resin"]) == {"0", "30", "60"}
+    # a 32x27 frame is not one the quality benchmark measures: no bias is quoted for it
+    assert d["bias_measured"] is None and "32x27 px (not a frame size" in d["bias_setting"] and d["images"] == "four"
     assert on.metadata["seed"] == 5 and np.isfinite(on.images).all()
     # the same render, denoised: smoother (less pixel-to-pixel variation) and about as bright
     rough = lambda img: np.abs(np.diff(img[..., 0], axis=1)).mean()
     assert rough(on.stokes) < 0.7 * rough(off.stokes)
     assert on.stokes[..., 0].mean() == pytest.approx(off.stokes[..., 0].mean(), rel=0.1)
     assert "denoise" in on.timings_s
+
+
+def test_the_sidecar_quotes_the_bias_measured_at_the_captures_own_frame_size():
+    """The full frame (and its crops) quote the full-size measurement, the preview's 306x256 its own
+    (they differ: the denoiser's bias depends on the pixel size), any other frame none."""
+    from types import SimpleNamespace
+    from simscatter.denoise import sidecar_entry
+    render = SimpleNamespace(denoise="oidn", denoise_images="four", denoise_quality="high")
+    full, preview = sidecar_entry(render, 4, (1224, 1024)), sidecar_entry(render, 4, (306, 256))
+    assert full["bias_setting"] == "4 spp, oidn four high"
+    assert preview["bias_setting"] == "4 spp, oidn four high (preview size)"
+    settings = measured_bias()["settings"]
+    assert full["bias_measured"] == settings["4 spp, oidn four high"]
+    assert preview["bias_measured"] == settings["4 spp, oidn four high (preview size)"] != full["bias_measured"]
+    assert sidecar_entry(render, 4, (320, 268))["bias_measured"] is None

@@ -149,7 +149,7 @@ def test_sidecar_table_is_the_sidecars_keys():
     ret = next(n for n in ast.walk(fn) if isinstance(n, ast.Return))
     built = {k.value for k in ret.value.keys}
     documented = {k for r in table_rows(OUTPUT, "| key | what |") for k in ticked(r[0])}
-    assert documented == built | {"sweep", "separation"}  # added by sweep/worker and separation.add_separation
+    assert documented == built | set(sidecar.LATER_KEYS)   # the later stages' keys (sidecar.add)
 
 
 def test_exr_and_truth_keys_are_the_writers():

@@ -196,7 +196,7 @@ def test_stokes_exr_round_trip_equals_the_mat(twin):
         S = np.stack([ch[k] for k in X.STOKES_CHANNELS], -1).astype(np.float64)
         sensor = side["sensor"]
         er = [float(e) for e in sensor["extinction_ratio"]]
-        imgs = np.clip(sensor["gain_per_radiance"] * camera.analyzer_images(S, er), 0, 1)
+        imgs = np.clip(sensor["gain_per_radiance"] * camera.micropolarizer_images(S, er), 0, 1)
         np.testing.assert_allclose(imgs, m["images"], atol=2e-6)
 
 

@@ -15,7 +15,8 @@ def analytic_sphere(spec, radius_m, water_segments=False):
     """Pinhole rays refracted by the planar air|glass and glass|water faces, hitting a sphere.
     With ``water_segments`` also the rays' water entry points, directions and lengths in water
     (to the sphere, or to the back wall's inner face)."""
-    from simscatter.render.scene import AIR_IOR, camera_geometry
+    from simscatter.camera import camera_geometry
+    from simscatter.render.scene import AIR_IOR
     cam = camera_geometry(spec)
     W, H = cam.width_px, cam.height_px
     t = np.tan(np.radians(cam.fov_x_deg) / 2)
@@ -78,7 +79,7 @@ def test_sphere_mask_matches_outline_through_wall(traced):
 
 def test_depth_is_camera_z(traced):
     spec, gt = traced
-    from simscatter.render.scene import camera_geometry
+    from simscatter.camera import camera_geometry
     z_cam = camera_geometry(spec).origin_m[2]
     r = spec.object.size_m / 2
     d = gt.depth_m[gt.mask]

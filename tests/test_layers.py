@@ -90,10 +90,10 @@ def _edges_into(g, src_prefix: str, dst_prefixes: tuple[str, ...]) -> list[tuple
 
 
 def test_the_graph_sees_lazy_imports():
-    """Not vacuous: a lazy import inside a function is an edge (cli imports capture only there)."""
+    """Not vacuous: a lazy import inside a function is an edge (cli imports object_view only there)."""
     g = import_graph()
-    assert "simscatter.capture" in g["simscatter.cli"]
-    assert "simscatter.priors" in g["simscatter.writers.mus_polar3d"]
+    assert "simscatter.object_view" in g["simscatter.cli"]
+    assert "simscatter.products" in g["simscatter.writers.mus_polar3d"]
     assert cycles({"a": {"b"}, "b": {"a"}, "c": set()}) == [{"a", "b"}]
 
 

@@ -108,7 +108,7 @@ def test_sensor_noise_at_mid_grey_is_the_shot_noise_of_the_default_camera(defaul
     """~1 / sqrt(0.5 x full well) = 0.0138 for the default rig's 10,500 e- (read noise, dark current
     and quantization add under 1%)."""
     from simscatter.config import load_scene
-    from simscatter.simulate.shot import sensor_noise
+    from simscatter.camera import sensor_noise
     spec = load_scene(default_scene)
     noise = sensor_noise(spec)
     r = quality.sensor_relative_noise(noise, 0.5)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from simscatter import polar
+from simscatter import camera, polar
 from simscatter.config import SpecError
 from simscatter.render import sensor
 
@@ -65,7 +65,7 @@ def test_a_flat_spectrum_reads_one_with_any_response(variant):
     from simscatter.render.stokes import render_stokes
     sensor.register()
     film = {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}, "pixel_format": "rgb"}
-    for response in (TRIANGLE, sensor.load_response("cie1931_y")):
+    for response in (TRIANGLE, camera.load_response("cie1931_y")):
         scene = mi.load_dict({"type": "scene", "integrator": sensor.integrator_dict({"type": "path"}, *response),
                               "sensor": {"type": "perspective", "film": film,
                                          "sampler": {"type": "independent", "sample_count": 256}},
@@ -79,7 +79,7 @@ def test_luminance_response_equals_the_stokes_integrators_y(variant):
     """With the CIE y response the sensor route reproduces what stokes(volpath) + Y gave before."""
     from simscatter.render.stokes import render_stokes
     film = {"type": "hdrfilm", "width": R, "height": R, "rfilter": {"type": "box"}, "pixel_format": "rgb"}
-    ours = _ours(sensor.load_response("cie1931_y"), seed=4)
+    ours = _ours(camera.load_response("cie1931_y"), seed=4)
     theirs = render_stokes(_scene({"type": "stokes", "integrator": {"type": "path", "max_depth": 4}}, film), 5)
     assert ours[..., 0].mean() == pytest.approx(theirs[..., 0].mean(), rel=0.02)
     assert ours[..., 1].mean() == pytest.approx(theirs[..., 1].mean(), rel=0.03)
@@ -88,14 +88,14 @@ def test_luminance_response_equals_the_stokes_integrators_y(variant):
 
 def test_bad_responses_are_refused(tmp_path):
     with pytest.raises(SpecError, match="not found"):
-        sensor.load_response("imx999")
+        camera.load_response("imx999")
     (tmp_path / "r.csv").write_text("wavelength_nm,response\n500,1\n490,2\n")
     with pytest.raises(SpecError, match="increase"):
-        sensor.load_response(str(tmp_path / "r.csv"))
+        camera.load_response(str(tmp_path / "r.csv"))
     (tmp_path / "s.csv").write_text("500;1\n")
     with pytest.raises(SpecError, match="two numeric columns"):
-        sensor.load_response(str(tmp_path / "s.csv"))
-    wl, r = sensor.load_response("cie1931_y")
+        camera.load_response(str(tmp_path / "s.csv"))
+    wl, r = camera.load_response("cie1931_y")
     assert wl[0] == 360 and wl[-1] == 830 and r.max() == pytest.approx(1.0, abs=1e-3)
 
 

@@ -36,3 +36,36 @@ def test_render_separate_writes_the_keys(variant, tmp_path, quick_scene, cli):
             assert m[k].dtype == np.float32 and m[k].shape == m["images"].shape and np.isfinite(m[k]).all()
             assert 0 <= m[k].min() and m[k].max() <= 1
         assert m["I_diffuse_render"][m["mask"].astype(bool)].mean() > 0
+
+
+def test_under_a_denoiser_the_separated_images_are_rendered_as_the_sample(variant, tmp_path, quick_scene, cli):
+    """Under a denoising preset the three separation renders go through the sample's denoiser (its
+    seed, spp, denoiser), as the truth maps do: the file's I_diffuse_render is that, bit for bit, and
+    the sidecar says so."""
+    import dataclasses
+    import json
+
+    from simscatter.camera import develop
+    from simscatter.config import load_scene
+    from simscatter.denoise import denoise_as
+    from simscatter.materials import load_material
+    from simscatter.simulate import Shot
+    r = cli(["render", "--scene", str(quick_scene), "--quality", "preview", "--dose-ml", "30", "--seed", "5",
+             "--separate", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    side = json.loads((tmp_path / "MuS-Polar3D_Mat" / "Sphere_front_3.json").read_text())
+    spp = side["spp"]
+    assert side["separation"]["rendered_as"] == {"seed": 5, "spp": spp, "denoise": "oidn four high",
+                                                 "as": "the sample's own render: its seed, spp and denoiser"}
+    m = scipy.io.loadmat(tmp_path / "MuS-Polar3D_Mat" / "Sphere_front_3.mat")
+    spec = load_scene(quick_scene).with_overrides({"render.quality": "preview", "render.seed": 5})
+    mat = load_material(spec.object.material)
+    shot = Shot(spec, mat, "front", 30.0)
+    renders = {}
+    for name, material, albedo in (("diffuse", dataclasses.replace(mat, specular_weight=0.0), True),
+                                   ("absorber", dataclasses.replace(mat, diffuse_albedo=0.0, specular_weight=0.0), False)):
+        scene = shot.scene(material=material, albedo=albedo, spp=spp)
+        renders[name] = denoise_as(shot.render(scene, 5, spp), spec.render)
+    want, _ = develop(spec.with_overrides({"camera.noise": "off"}), renders["diffuse"] - renders["absorber"],
+                      side["sensor"]["gain_per_radiance"], None)
+    assert np.array_equal(m["I_diffuse_render"], want.astype(np.float32))

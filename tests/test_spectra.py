@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simscatter import spectra
+from simscatter import camera, spectra
 from simscatter.render import sensor
 
 OLD = Path(__file__).parent / "data" / "cie1931_y_5nm_handcopy.csv"
@@ -14,7 +14,7 @@ def test_cmf_from_colour_science_equals_the_old_table():
     rows = [ln.split(",") for ln in OLD.read_text().splitlines()
             if ln and not ln.startswith("#") and not ln.startswith("wavelength")]
     wl_old, y_old = np.array(rows, float).T
-    wl, y = sensor.load_response("cie1931_y")
+    wl, y = camera.load_response("cie1931_y")
     assert wl[0] == 360 and wl[-1] == 830 and np.all(np.diff(wl) == 1.0)
     at = np.interp(wl_old, wl, y)
     assert np.abs(at - y_old).max() < 2e-7  # the copy's rounding (worst 1.0e-7, at 535 nm)
@@ -53,7 +53,7 @@ def test_grey_card_s0_changes_as_the_spectra_predict(variant, name):
     import mitsuba as mi
     from simscatter.render.stokes import render_stokes
     sensor.register()
-    wl, y = sensor.load_response("cie1931_y")
+    wl, y = camera.load_response("cie1931_y")
 
     def s0(spectrum):
         scene = mi.load_dict({

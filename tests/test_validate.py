@@ -49,8 +49,8 @@ def test_malus_check_would_see_a_wrong_leak(monkeypatch):
     """The closed form is independent of the implementation: a polarizer leaking twice as much fails."""
     from simscatter import camera
     from simscatter import validate as V
-    orig = camera.analyzer_images
-    monkeypatch.setattr(camera, "analyzer_images", lambda s, er: orig(s, er / 2.0 if np.isfinite(er) and er > 2 else er))
+    orig = camera.micropolarizer_images
+    monkeypatch.setattr(camera, "micropolarizer_images", lambda s, er: orig(s, er / 2.0 if np.isfinite(er) and er > 2 else er))
     rows = V.malus_check(extinction_ratios=(300.0,))
     assert rows[0]["max_rel_err"] > 1e-3
 

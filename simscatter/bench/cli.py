@@ -54,7 +54,8 @@ def _naive(spec, material, dose_ml, spp, seed):
 def _efficiency(spec, material, dose_ml, spp):
     """Noise of I_0 at equal spp: from the Stokes render vs through a polarizer sheet (theta = 0).
     Returns (ours, naive) relative per-pixel noise over the whole frame."""
-    from ..simulate import LUMINANCE, render_film
+    from ..simulate import render_film
+    from ..spectra import LUMINANCE
     shot = Shot(spec, material, "front", dose_ml)
     ours = shot.scene(albedo=False, spp=spp)
     a, b = (polar.four_angles(shot.render(ours, s))[..., 0] for s in (21, 22))

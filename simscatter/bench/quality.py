@@ -233,7 +233,8 @@ def run(args, log=print) -> dict:
     and denoise_bias.json."""
     from .._paths import data_dir
     from ..config import load_scene
-    from ..simulate import backend, sensor_noise
+    from ..camera import sensor_noise
+    from ..simulate import backend
     info = backend()
     names = args.windows or R.available()
     missing = [n for n in names if n not in R.available()]

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import AIR_IOR, GLASS_ID, OBJECT_ID, WATER_ID, CameraGeometry
+from ..camera import CameraGeometry
+from ..geometry import AIR_IOR, GLASS_ID, OBJECT_ID, WATER_ID
 
 MAX_INTERFACES = 12
 

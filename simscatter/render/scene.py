@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from ..camera import LUMINANCE_RESPONSE, camera_geometry, scene_response
 from ..config import SceneSpec
 from ..geometry import (  # noqa: F401 (AIR_IOR, BACKDROP_IOR, the ids: re-exported)
     AIR_IOR,
@@ -22,16 +23,14 @@ from ..geometry import (  # noqa: F401 (AIR_IOR, BACKDROP_IOR, the ids: re-expor
     GLASS_ID,
     OBJECT_ID,
     WATER_ID,
-    CameraGeometry,
     backdrop_geometry,
-    camera_geometry,
     place_object,
 )
 from ..materials import MaterialSpec, bsdf_dict, check_scene_dict
 from ..medium import MediumCoefficients
 from ..spectra import radiance_dict
 from . import phase, sensor, tank
-from .stokes import LUMINANCE
+from ..spectra import LUMINANCE
 
 
 
@@ -98,15 +97,15 @@ def _integrator(spec: SceneSpec) -> dict:
         inner = tank.integrator_dict(spec)
     else:
         inner = {"type": "volpath", "max_depth": spec.render.max_depth}
-    if spec.camera.spectral_response == sensor.LUMINANCE_RESPONSE and scalar:
+    if spec.camera.spectral_response == LUMINANCE_RESPONSE and scalar:
         return {"type": "stokes", "integrator": inner}
-    return sensor.integrator_dict(inner, *sensor.scene_response(spec))
+    return sensor.integrator_dict(inner, *scene_response(spec))
 
 
 def tank_integrator(spec: SceneSpec, switches: dict) -> dict:
     """``simscatter_tank`` with some of its techniques switched (e.g. ``{"wall_nee": False}``: the
     integrator benchmark), inside the sensor's spectral response."""
-    return sensor.integrator_dict(dict(tank.integrator_dict(spec), **switches), *sensor.scene_response(spec))
+    return sensor.integrator_dict(dict(tank.integrator_dict(spec), **switches), *scene_response(spec))
 
 
 def sampler_spp(sampler: str, spp: int) -> int:
@@ -287,7 +286,7 @@ def single_scatter_integrator(spec: SceneSpec, mode: str, backdrop_radiance=None
     spectral response; ``mode`` "rig" (the rig's lights, the backdrop from its table) or "point"."""
     from . import single
     _, half = backdrop_geometry(spec)
-    return sensor.integrator_dict(single.integrator_dict(mode, backdrop_radiance, half), *sensor.scene_response(spec))
+    return sensor.integrator_dict(single.integrator_dict(mode, backdrop_radiance, half), *scene_response(spec))
 
 
 def load(d: dict):

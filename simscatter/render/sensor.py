@@ -11,65 +11,16 @@ where p is the density Mitsuba drew the wavelengths from (``pdf_rgb_spectrum``: 
 with ``sample_rgb_spectrum``). A spectrally flat radiance of 1 gives S0 = 1 for any response.
 Output: four AOV channels S0..S3 (grayscale) after the film's RGB(A) channels.
 
-Responses are CSV tables ``wavelength_nm,response`` (any positive scale): a name in
-``simscatter/render/data/response_<name>.csv`` or a file path; ``cie1931_y`` (the default) is CIE
-1931 y-bar from colour-science's datasets (:mod:`simscatter.spectra`).
+The responses themselves (CSV tables, ``cie1931_y`` the default) are the camera's:
+:func:`simscatter.camera.load_response`.
 """
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import numpy as np
 
-from ..config import SpecError
-
 PLUGIN = "simscatter_sensor"
-LUMINANCE_RESPONSE = "cie1931_y"
-DATA = Path(__file__).parent / "data"
-
-
-def response_names() -> list[str]:
-    return sorted({LUMINANCE_RESPONSE} | {p.stem.removeprefix("response_") for p in DATA.glob("response_*.csv")})
-
-
-def load_response(name_or_path: str, base_dir: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(wavelength_nm, response) from a built-in name or a CSV file (relative to ``base_dir``)."""
-    if name_or_path == LUMINANCE_RESPONSE:
-        from ..spectra import cie_y_bar
-        return cie_y_bar()
-    p = DATA / f"response_{name_or_path}.csv"
-    if not p.is_file():
-        p = Path(name_or_path)
-        if not p.is_absolute() and base_dir:
-            p = Path(base_dir) / p
-        if not p.is_file():
-            raise SpecError(f"spectral response '{name_or_path}' not found (built-in: {', '.join(response_names())}, "
-                            "or a CSV file wavelength_nm,response)")
-    return _read_csv(str(p))
-
-
-def scene_response(spec) -> tuple[np.ndarray, np.ndarray]:
-    """The scene's camera response (``camera.spectral_response``, a CSV relative to the scene file)."""
-    return load_response(spec.camera.spectral_response, Path(spec.source).parent if spec.source else None)
-
-
-@functools.lru_cache(maxsize=8)
-def _read_csv(p: str) -> tuple[np.ndarray, np.ndarray]:
-    rows = []
-    try:
-        for line in Path(p).read_text().splitlines():
-            line = line.split("#", 1)[0].strip()
-            if line and not line.lower().startswith("wavelength"):
-                a, b = line.split(",")
-                rows.append((float(a), float(b)))
-        data = np.array(rows, dtype=float).reshape(-1, 2)
-    except (ValueError, UnicodeDecodeError):
-        raise SpecError(f"{p}: expected two numeric columns wavelength_nm,response") from None
-    wl, r = data[:, 0], data[:, 1]
-    if len(wl) < 2 or np.any(np.diff(wl) <= 0) or not np.all(np.isfinite(data)) or np.any(r < 0) or not r.any():
-        raise SpecError(f"{p}: wavelengths must increase, responses be finite, >= 0 and not all zero")
-    return wl, r
 
 
 def regular_response(wl: np.ndarray, r: np.ndarray, step_nm: float = 1.0) -> tuple[float, float, np.ndarray]:

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Rec. 709 / sRGB luminance weights: Y of linear sRGB = CIE Y.
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+from ..spectra import LUMINANCE
+
 
 
 #: the most Monte Carlo samples (pixels x spp) one ``mi.render`` launch may take: Mitsuba's limit for
@@ -60,8 +60,8 @@ def render_dose_series(scene, seed: int, spp: int | None = None) -> np.ndarray:
     return _render(scene, seed, spp, _dose_stokes)
 
 
-def _render(scene, seed: int, spp: int | None, develop) -> np.ndarray:
-    """``develop`` of the film of ``scene`` rendered with ``seed`` at ``spp`` (default: the
+def _render(scene, seed: int, spp: int | None, unpack) -> np.ndarray:
+    """``unpack`` (film -> Stokes images) of the film of ``scene`` rendered with ``seed`` at ``spp`` (default: the
     sampler's count). One launch when pixels x spp <= :data:`MAX_SAMPLES_PER_LAUNCH`; else passes of
     :func:`pass_plan`, each its own launch with seed :func:`pass_seed`, averaged by their sample
     counts (the scene's sampler keeps its sample count)."""
@@ -77,12 +77,12 @@ def _render(scene, seed: int, spp: int | None, develop) -> np.ndarray:
 
     plan = pass_plan(spp, pixels, MAX_SAMPLES_PER_LAUNCH, keeps)
     if len(plan) == 1:
-        return develop(np.array(mi.render(scene, seed=seed, spp=requested or 0), dtype=np.float64))
+        return unpack(np.array(mi.render(scene, seed=seed, spp=requested or 0), dtype=np.float64))
     total, weight = 0.0, 0
     for k, n in enumerate(plan):
         img = np.array(mi.render(scene, seed=pass_seed(seed, k), spp=n), dtype=np.float64)
         used = sampler.sample_count()            # what the pass took (a stratified sampler rounds)
-        total, weight = total + used * develop(img), weight + used
+        total, weight = total + used * unpack(img), weight + used
     sampler.set_sample_count(spp)
     return total / weight
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from .. import eq1
-from ..geometry import backdrop_geometry, camera_geometry
+from ..camera import camera_geometry
+from ..geometry import backdrop_geometry
 
 
 def sized(spec, width_px: int, height_px: int, **overrides):

@@ -19,11 +19,12 @@ import trimesh
 
 from .. import camera, texture
 from ..config import SceneSpec, SpecError
-from ..geometry import CameraGeometry, camera_geometry, place_object
+from ..camera import CameraGeometry, camera_geometry
+from ..geometry import place_object
 from ..materials import MaterialSpec
 from ..medium import MediumCoefficients, coefficients
-from ..render.stokes import LUMINANCE
 from ..shapes import VIEWS, normalise, object_rotation, resolve, vertex_albedo
+from ..spectra import LUMINANCE
 
 #: the context [px] a denoised crop renders on each side of its window and cuts after the denoiser:
 #: without it OIDN sees the crop's edge, and the outer 2 px of a 256 px crop differed by 2.6% RMS
@@ -89,39 +90,6 @@ def absorber(material: MaterialSpec) -> MaterialSpec:
     return dataclasses.replace(material, diffuse_albedo=0.0, specular_weight=0.0)
 
 
-def sensor_noise(spec: SceneSpec) -> camera.SensorNoise | None:
-    """The scene camera's sensor noise model, None when ``camera.noise = "off"``."""
-    c = spec.camera
-    if c.noise == "off":
-        return None
-    return camera.SensorNoise(full_well_e=c.full_well_e, read_noise_e=c.read_noise_e,
-                              dark_current_e_per_s=c.dark_current_e_per_s, exposure_s=c.exposure_s,
-                              bit_depth=c.bit_depth)
-
-
-def develop(spec: SceneSpec, stokes: np.ndarray, gain: float, noise_seed) -> tuple[np.ndarray, np.ndarray | None]:
-    """Stokes render -> (four images (H, W, 4) in [0, 1], raw mosaic (2H, 2W) or None): through the
-    scene's micro-polarizers (extinction ratio), mosaic and split when ``camera.mosaic`` is on (the
-    render is then at sensor resolution), sensor noise when ``camera.noise`` is on."""
-    c = spec.camera
-    noise = sensor_noise(spec)
-    if c.mosaic == "off":
-        vals = gain * camera.analyzer_images(stokes, c.extinction_ratio)
-        vals = noise.apply(vals, noise_seed) if noise else np.clip(vals, 0.0, 1.0)
-        return vals.astype(np.float32), None
-    raw = gain * camera.mosaic(stokes, c.extinction_ratio)
-    raw = noise.apply(raw, noise_seed) if noise else np.clip(raw, 0.0, 1.0)
-    return camera.split(raw).astype(np.float32), raw.astype(np.float32)
-
-
-def to_output_size(spec: SceneSpec, image: np.ndarray) -> np.ndarray:
-    """A render at :func:`rendered_spec`'s size back to the output images' size (the mean of each
-    2x2 block when the mosaic is on)."""
-    if spec.camera.mosaic == "off":
-        return image
-    return image.reshape(image.shape[0] // 2, 2, image.shape[1] // 2, 2, *image.shape[2:]).mean(axis=(1, 3))
-
-
 @dataclass(frozen=True, eq=False)
 class Shot:
     """spec + material + view + dose: the one value every render of a sample is made from."""
@@ -182,6 +150,12 @@ class Shot:
         l, t, r, b = (k * v for v in self.margin_px)
         rows, cols = image.shape[-3], image.shape[-2]
         return image[..., t:rows - b, l:cols - r, :]
+
+    def render_as_sample(self, scene, seed: int) -> np.ndarray:
+        """A derived image's Stokes render (truth maps, separated images) as the sample's own was
+        made: the same seed, the scene's sample count (build it at the sample's spp), the sample's
+        denoiser, the crop's margin cut (:meth:`denoise`); the sidecar's ``rendered_as`` says so."""
+        return self.denoise(self.render(scene, seed, self.sample_count(scene)))
 
     def denoise(self, stokes: np.ndarray) -> np.ndarray:
         """A render of this shot through the scene's denoiser (``render.denoise``), margin cut: the

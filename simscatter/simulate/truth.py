@@ -15,7 +15,8 @@ import numpy as np
 
 from ..writers.truth import TruthMaps, truth_path, write_truth
 from ..spectra import relative_power
-from .shot import UNIT_GLOW, Shot, absorber, develop, to_output_size
+from ..camera import develop, scene_response, to_output_size
+from .shot import UNIT_GLOW, Shot, absorber
 
 
 def response_weighted_transmission(wavelength_nm, sigma_t_per_m, path_m, response_wl_nm, response) -> np.ndarray:
@@ -33,20 +34,17 @@ def compute_truth(spec, material, view: str, dose_ml: float, *, seed: int, spp: 
     """t and B of the sample ``capture(spec, material, view, dose_ml, seed=seed, spp=spp)`` whose
     images used ``gain`` (the sidecar's ``sensor.gain_per_radiance``). Three renders: B, and the
     emitting object in turbid and clean water for ``t_object``."""
-    from ..render.sensor import scene_response
-
     shot = Shot(spec, material, view, dose_ml)
-    denoised = shot.denoise   # as the sample was (render.denoise): the oracle must not be noisier than it
-    black = absorber(material)
+    black = absorber(material)   # rendered as the sample was: the oracle must not be noisier than it
     scene = shot.scene(material=black, albedo=False, spp=spp)
-    stokes = denoised(shot.render(scene, seed, shot.sample_count(scene)))
+    stokes = shot.render_as_sample(scene, seed)
     gt = shot.trace(scene)
     del scene
     b, _ = develop(spec.with_overrides({"camera.noise": "off"}), stokes, gain, None)
     emitted = []
     for clean in (False, True):
         sc = shot.scene(clean=clean, material=black, albedo=False, emitter=UNIT_GLOW, lights=False, spp=spp)
-        s0 = denoised(shot.render(sc, seed, shot.sample_count(sc)))[..., 0]
+        s0 = shot.render_as_sample(sc, seed)[..., 0]
         del sc
         emitted.append(to_output_size(spec, s0))
     e_turbid, e_clean = emitted

@@ -220,7 +220,7 @@ def plan_inputs(scene_path: str, spec: SceneSpec, objects: list["ObjectEntry"]) 
     turbidity-curve files and the camera's response CSV; and ``simscatter``: the package version
     (built-in shapes, stocks and presets are code)."""
     from ..medium import curve_path
-    from ..render.sensor import DATA as RESPONSE_DATA, response_names
+    from ..camera import RESPONSE_DIR, response_names
     from .state import file_sha256
     files = []
     read_scene_dict(scene_path, files=files)
@@ -234,8 +234,8 @@ def plan_inputs(scene_path: str, spec: SceneSpec, objects: list["ObjectEntry"]) 
     resp = spec.camera.spectral_response
     if resp not in response_names():  # a built-in is code (or a CSV beside it), else a file
         files.append(base / resp)
-    elif (RESPONSE_DATA / f"response_{resp}.csv").is_file():
-        files.append(RESPONSE_DATA / f"response_{resp}.csv")
+    elif (RESPONSE_DIR / f"response_{resp}.csv").is_file():
+        files.append(RESPONSE_DIR / f"response_{resp}.csv")
     out = {}
     for f in files:
         f = Path(f).resolve()

@@ -8,8 +8,8 @@ import os
 import time
 from pathlib import Path
 
-from ..separation import add_separation
 from ..simulate import set_threads
+from ..writers import sidecar
 from .plan import Job
 from .state import file_sha256
 
@@ -39,13 +39,14 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
     mesh fails this job's samples, not the sweep."""
     import numpy as np
 
-    from ..capture import capture, capture_series, passes
     from ..materials import load_material
+    from ..object_view import Dose, render_object_view
     from ..writers.mus_polar3d import write_sample
+    from ..writers.truth import write_truth
 
     out = Path(out_dir)
     skip = set(skip)
-    todo = [s for s in job.samples if s.name not in skip]
+    by_k = {s.k: s for s in job.samples}
     records = []
 
     def emit(rec):
@@ -53,9 +54,10 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
         if on_sample is not None:
             on_sample(rec)
 
-    if not todo:
+    if all(s.name in skip for s in job.samples):
         return records
     t0 = time.perf_counter()
+    done = set()
     try:
         set_threads(threads)
         spec = job.spec()
@@ -64,73 +66,34 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
             mat = dataclasses.replace(mat, **dict(job.material_params))
         extra = json.loads(job.extra)
         clean_s = job.samples[0]
-        placement = None
-        if job.crop:   # one window for the object-view: its clean reference and every dose
-            from ..simulate import Shot
-            from ..simulate.crop import place_window
-            win = place_window(Shot(spec, mat, job.view), job.crop, clean_s.seed, job.key)
-            spec = spec.with_overrides({"render.crop_px": win.crop_px})
-            placement = win.to_dict()
-        ref, _ = capture(spec, mat, job.view, 0.0, k=0, seed=clean_s.seed, label=job.object,
-                         crop_placement=placement)
-        if ref.name != clean_s.name:
-            raise RuntimeError(f"capture named the sample {ref.name}, the plan says {clean_s.name}")
-    except Exception as exc:  # the whole job fails: no clean reference, no ground truth
-        err = _error(exc)
-        for s in todo:
-            emit(_record(s, "failed", time.perf_counter() - t0, error=err))
-        return records
-    ref.metadata["sweep"] = dict(extra, seed=clean_s.seed)
-    if clean_s.name not in skip:
-        try:
-            if job.separate:
-                add_separation(ref, spec, mat, job.view)
-            files = digest_files(out, write_sample(out, ref, exr=job.exr))
-            emit(_record(clean_s, "ok", time.perf_counter() - t0, files))
-        except Exception as exc:
-            emit(_record(clean_s, "failed", time.perf_counter() - t0, error=_error(exc)))
-    by_dose = {s.dose_ml: s for s in job.samples[1:]}
-    try:
-        groups = passes(spec, list(by_dose), job.doses_per_pass)
-    except Exception as exc:
-        groups, err = [], _error(exc)
-        for s in job.samples[1:]:
-            if s.name not in skip:
-                emit(_record(s, "failed", time.perf_counter() - t0, error=err))
-    for group in groups:
-        members = [by_dose[d] for d in group]
-        if all(s.name in skip for s in members):
-            continue   # a pass renders whole (its bytes depend on its doses), and lands only what is missing
-        t1 = time.perf_counter()
-        try:
-            caps, _ = capture_series(spec, mat, job.view, group, ks=[s.k for s in members], seed=members[0].seed,
-                                     label=job.object, reference=ref, crop_placement=placement)
-        except Exception as exc:
-            err = _error(exc)
-            for s in members:
-                if s.name not in skip:
-                    emit(_record(s, "failed", time.perf_counter() - t1, error=err))
-            continue
-        for s, cap in zip(members, caps):
-            if s.name in skip:
+        view = render_object_view(spec, mat, job.view, label=job.object, clean_seed=clean_s.seed,
+                                  doses=[Dose(s.k, s.dose_ml, s.seed) for s in job.samples[1:]],
+                                  doses_per_pass=job.doses_per_pass, crop=job.crop, separate=job.separate,
+                                  truth=job.truth, skip={s.k for s in job.samples if s.name in skip})
+        for item in view:   # seconds: since the previous sample (a pass's render lands on its first)
+            s = by_k[item.k]
+            done.add(s.name)
+            if item.error is not None:
+                emit(_record(s, "failed", time.perf_counter() - t0, error=_error(item.error)))
+                t0 = time.perf_counter()
                 continue
             try:
+                cap = item.capture
                 if cap.name != s.name:
                     raise RuntimeError(f"capture named the sample {cap.name}, the plan says {s.name}")
-                cap.metadata["sweep"] = dict(extra, seed=members[0].seed)
+                sidecar.add(cap.metadata, "sweep", dict(extra, seed=s.seed))
                 if not all(np.isfinite(a).all() for a in (cap.images, cap.clean_images)):
                     raise ValueError("non-finite image values")
-                if job.separate:
-                    add_separation(cap, spec, mat, job.view)
                 written = write_sample(out, cap, exr=job.exr)
-                if job.truth:  # the oracle's t, t_object and B: three more renders (simulate/truth.py)
-                    from ..writers.truth import write_truth
-                    from ..simulate.truth import compute_truth
-                    maps = compute_truth(spec, mat, job.view, s.dose_ml, seed=s.seed, spp=cap.metadata["spp"],
-                                         gain=cap.metadata["sensor"]["gain_per_radiance"])
-                    written.append(write_truth(out, s.name, maps))
-                files = digest_files(out, written)
-                emit(_record(s, "ok", (time.perf_counter() - t1) / len(members), files))
+                if item.truth is not None:
+                    written.append(write_truth(out, s.name, item.truth))
+                emit(_record(s, "ok", time.perf_counter() - t0, digest_files(out, written)))
             except Exception as exc:
-                emit(_record(s, "failed", time.perf_counter() - t1, error=_error(exc)))
+                emit(_record(s, "failed", time.perf_counter() - t0, error=_error(exc)))
+            t0 = time.perf_counter()
+    except Exception as exc:  # the whole job fails: no window, no clean reference, no ground truth
+        err = _error(exc)
+        for s in job.samples:
+            if s.name not in skip and s.name not in done:
+                emit(_record(s, "failed", time.perf_counter() - t0, error=err))
     return records

@@ -8,7 +8,7 @@
 2. Beer-Lambert: a bright panel behind the back wall seen through water whose albedo is 0, so only
    unscattered light arrives: render(tau) / render(clear water) against the response-weighted
    exp(-sigma_t(lambda) d) per pixel, d = the pixel's water path.
-3. Malus' law with a finite extinction ratio for :func:`simscatter.camera.analyzer_images`.
+3. Malus' law with a finite extinction ratio for :func:`simscatter.camera.micropolarizer_images`.
 4. Schechner & Karpel's B_inf, p_scat and t estimated from a capture with the rig's own lights
    (:func:`schechner_karpel_check`) against the simulator's true values (``simulate/truth.py``).
 5. Eq. 1 for the rig's own lights (environment, ceiling panel, backdrop; :func:`simscatter.eq1.evaluate_rig`)
@@ -36,9 +36,10 @@ import numpy as np
 
 from .. import eq1, polar
 from ..config import SpecError
-from ..geometry import AIR_IOR, backdrop_geometry, camera_geometry
+from ..camera import camera_geometry, scene_response
+from ..geometry import AIR_IOR, backdrop_geometry
 from ..medium import coefficients
-from ..simulate import render_stokes, rig, scene_response
+from ..simulate import render_stokes, rig
 from ..simulate.rig import line_of_sight, render_mean_se, seeds, sized
 
 SINGLE_SCATTER_MAX_DEPTH = 4
@@ -374,10 +375,10 @@ def beer_lambert(spec, st: Settings, taus=None, spectral=False, dose_ml=None) ->
 # Malus' law
 
 def malus_check(extinction_ratios=(np.inf, 300.0, 30.0, 3.0, 1.0), n: int = 200, seed: int = 0) -> list[dict]:
-    """analyzer_images against I_t = S0 [(k1 + k2)/2 + (k1 - k2)/2 p cos 2(t - psi)], k1 = 1,
+    """micropolarizer_images against I_t = S0 [(k1 + k2)/2 + (k1 - k2)/2 p cos 2(t - psi)], k1 = 1,
     k2 = 1/ER (Malus' law for a partial polarizer, Born & Wolf sect. 1.4; Collett 2005 ch. 4),
     for random partially polarized Stokes vectors (degree p, angle psi)."""
-    from ..camera import ANGLES_DEG, analyzer_images
+    from ..camera import ANGLES_DEG, micropolarizer_images
     rng = np.random.default_rng(seed)
     s0 = rng.uniform(0.1, 2.0, n)
     p = rng.uniform(0.0, 1.0, n)
@@ -388,7 +389,7 @@ def malus_check(extinction_ratios=(np.inf, 300.0, 30.0, 3.0, 1.0), n: int = 200,
     for er in extinction_ratios:
         k1, k2 = 1.0, (0.0 if np.isinf(er) else 1.0 / er)
         ref = s0[:, None] * (0.5 * (k1 + k2) + 0.5 * (k1 - k2) * p[:, None] * np.cos(2 * (t[None, :] - psi[:, None])))
-        got = analyzer_images(stokes, er)
+        got = micropolarizer_images(stokes, er)
         rows.append({"extinction_ratio": float(er), "max_abs_err": float(np.max(np.abs(got - ref))),
                      "max_rel_err": float(np.max(np.abs(got - ref) / np.maximum(ref, 1e-12)))})
     return rows

@@ -231,7 +231,7 @@ def _markdown(spec, light, st, results, bl, malus, timing, v, sk=(), rig=()) -> 
              "Mitsuba's hero-wavelength distance sampling weights the other wavelengths by exp(-(sigma_t(l) - "
              "sigma_t(l0)) d), which is unbiased but heavy-tailed at large tau, hence the larger SE there.\n")
     L.append("## 3. Malus' law for the camera model\n")
-    L.append("`camera.analyzer_images` against I_t = S0 [(k1 + k2)/2 + (k1 - k2)/2 p cos 2(t - psi)], k1 = 1, "
+    L.append("`camera.micropolarizer_images` against I_t = S0 [(k1 + k2)/2 + (k1 - k2)/2 p cos 2(t - psi)], k1 = 1, "
              "k2 = 1/ER, over 200 random partially polarized inputs at t = 0, 45, 90, 135 deg.\n")
     L.append("| extinction ratio | max abs error | max rel error |")
     L.append("|---|---|---|")

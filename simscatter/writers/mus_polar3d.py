@@ -16,8 +16,9 @@ Everything is first written to a staging folder inside the output directory, the
 Output is byte-identical for identical inputs: no timestamps anywhere (the .mat header's
 "Created on" text is fixed).
 
-``cap`` below is a :class:`simscatter.capture.Capture`: the writer reads its arrays and metadata and
-imports nothing above the file formats (it runs no capture).
+``cap`` below is a :class:`simscatter.capture.Capture`: the writer serialises its arrays
+(:mod:`simscatter.products`) and metadata and imports nothing above the file formats (it runs no
+capture).
 """
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ import numpy as np
 import scipy.io
 from PIL import Image
 
-from .. import polar, priors
+from .. import polar
+from ..products import mat_arrays, normal_to_u8  # noqa: F401 (normal_to_u8: re-exported)
 from .._atomic import staging_dir
 from . import exr as _exr
 
@@ -66,42 +68,10 @@ def to_u8(x: np.ndarray) -> np.ndarray:
     return np.round(np.clip(x, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
-def normal_to_u8(normal_cam: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(n + 1) / 2 * 255 inside the mask, 0 outside."""
-    enc = np.round((np.clip(normal_cam, -1.0, 1.0) + 1.0) * 0.5 * 255.0).astype(np.uint8)
-    return np.where(mask[..., None], enc, 0).astype(np.uint8)
-
-
 def mat_bytes(cap) -> bytes:
-    """The sample's .mat: the keys the authors' loaders read, the polarization priors
-    (:mod:`simscatter.priors`) and the depth."""
-    imgs = cap.images.astype(np.float32)
-    s = polar.stokes_from_images(imgs.astype(np.float64))
-    iraw_d, iraw_s = priors.intensity_split(imgs)
-    diffuse, spec1, spec2 = priors.normal_priors(imgs, priors.relative_ior(cap.metadata))
-    aolp_rad = polar.aolp(s)
-    arrays = {
-        "images": imgs,
-        "CleanWater": cap.clean_images.astype(np.float32),
-        "I_Normal_gt": normal_to_u8(cap.ground_truth.normal_cam, cap.ground_truth.mask),
-        "mask": cap.ground_truth.mask.astype(bool),
-        "P": polar.p_channels(imgs.astype(np.float64)).astype(np.float32),
-        "AoLP": (aolp_rad / np.pi).astype(np.float32),  # in [0, 1): the MuS-Polar3D code multiplies by pi
-        "AoLP_rad": aolp_rad.astype(np.float32),
-        "DoLP": polar.dolp(s).astype(np.float32),
-        "IrawD": iraw_d.astype(np.float32),
-        "IrawS": iraw_s.astype(np.float32),
-        "Diffuse": diffuse.astype(np.float32),
-        "Specular1": spec1.astype(np.float32),
-        "Specular2": spec2.astype(np.float32),
-        "enhanced_images": imgs,  # the loader requires it; raw images unless a method is applied
-        "depth": cap.ground_truth.depth_m.astype(np.float32),
-    }
-    if cap.separation:
-        arrays.update({k: np.asarray(v, np.float32) for k, v in cap.separation.items()})
-    for k, v in arrays.items():
-        if v.dtype.kind == "f" and not np.isfinite(v).all():
-            raise ValueError(f"{cap.name}: non-finite values in '{k}'; refusing to write")
+    """The sample's .mat: :func:`simscatter.products.mat_arrays` as MATLAB v5, compressed, with a
+    fixed header text."""
+    arrays = mat_arrays(cap)
     buf = io.BytesIO()
     scipy.io.savemat(buf, arrays, do_compression=True, format="5")
     data = bytearray(buf.getvalue())

@@ -2,8 +2,9 @@
 
 Everything needed to reproduce the sample and to read its files: scene, material, medium, camera,
 sensor, pose, mesh, texture, seed, versions, and :data:`CONVENTIONS`, the definitions of the frames
-and encodings the files use. :func:`sample_sidecar` builds it from what the capture computed;
-:mod:`simscatter.writers.mus_polar3d` writes it.
+and encodings the files use. Every key is placed here: :func:`sample_sidecar` builds the sidecar from
+what the capture computed, and the later stages add theirs through :func:`add` (only the keys of
+:data:`LATER_KEYS`); :mod:`simscatter.writers.mus_polar3d` writes it.
 """
 from __future__ import annotations
 
@@ -40,10 +41,6 @@ CONVENTIONS = {
                    "of the pass; each dose is unbiased, their render noise is correlated",
 }
 
-#: how ``sensor.noise_seed`` is derived (simscatter.capture's develop stage)
-NOISE_SEED = "[seed, k, 1] (numpy PCG64)"
-
-
 def versions(backend) -> dict:
     """The software that made the sample; ``backend``: :func:`simscatter.render.variant.setup`'s info."""
     import scipy
@@ -53,14 +50,24 @@ def versions(backend) -> dict:
             "python": platform.python_version()}
 
 
-def sensor_entry(spec, gain: float, render_px, mosaic_angles_deg=None) -> dict:
-    """The sidecar's ``sensor``: exposure, the gain used, polarizers, mosaic, render size, noise."""
-    c = spec.camera
-    return {"exposure": c.exposure, "gain_per_radiance": gain,
-            "extinction_ratio": list(c.extinction_ratio), "mosaic": c.mosaic,
-            "mosaic_angles_deg": [list(r) for r in mosaic_angles_deg] if mosaic_angles_deg is not None else None,
-            "render_px": list(render_px), "noise": c.noise,
-            "noise_seed": NOISE_SEED if c.noise != "off" else None}
+#: the keys the stages after a capture add (:func:`add`), and which stage: a shared dose-series pass
+#: (``capture_series``), the separated images (``separation``), the oracle's truth maps
+#: (``object_view``), a sweep or pretraining job (``sweep/worker``)
+LATER_KEYS = ("series_pass", "separation", "truth", "sweep")
+
+
+def add(meta: dict, key: str, entry: dict) -> None:
+    """Add a later stage's entry (:data:`LATER_KEYS`) to a sample's sidecar."""
+    if key not in LATER_KEYS:
+        raise KeyError(f"'{key}' is not a sidecar key a later stage adds ({', '.join(LATER_KEYS)})")
+    meta[key] = entry
+
+
+def rendered_as(seed: int, spp: int, render) -> dict:
+    """A derived image's ``rendered_as``: the seed, spp and denoiser (the scene's ``render`` section) of
+    the sample it was rendered as."""
+    den = "off" if render.denoise == "off" else f"{render.denoise} {render.denoise_images} {render.denoise_quality}"
+    return {"seed": int(seed), "spp": int(spp), "denoise": den, "as": "the sample's own render: its seed, spp and denoiser"}
 
 
 def procedural_entry(shape: str) -> dict | None:
