@@ -347,11 +347,11 @@ def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9,
             rows_b, rows_o = [], []
             for q in q_nodes:
                 if q == 0.0:
-                    cap, _ = capture(s_l, mat, v, 0.0, k=0, seed=seed, clean_reference=False)
+                    cap, _ = capture(s_l, mat, v, 0.0, k=0, seed=seed, with_clean=False)
                     ref = cap
                 else:
                     s_q = s_l.with_overrides({"medium.concentration_scale": float(q * (d_ref + water) / d_ref)})
-                    cap, _ = capture(s_q, mat, v, d_ref, k=1, seed=seed, reference=ref)
+                    cap, _ = capture(s_q, mat, v, d_ref, k=1, seed=seed, clean=ref)
                 eff_spp = int(cap.metadata["spp"])  # the sampler's (stratified rounds to a square)
                 mask = cap.ground_truth.mask
                 imgs = camera.micropolarizer_images(cap.stokes.astype(np.float64), spec.camera.extinction_ratio)

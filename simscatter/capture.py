@@ -73,7 +73,7 @@ def _no_note(*args, **kwargs) -> None:
 
 
 @contextlib.contextmanager
-def _stage(timings_s: dict, key: str):
+def _timed(timings_s: dict, key: str):
     """Add the wall time [s] of the block to ``timings_s[key]`` (a capture's ``timings_s``)."""
     t0 = time.perf_counter()
     try:
@@ -118,12 +118,12 @@ def frame_clean_stokes(shot: Shot, seed: int, spp: int) -> np.ndarray:
 
 
 def exposure_gain(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray | None,
-                  reference: Capture | None, frame_clean=None) -> float:
+                  clean: Capture | None, frame_clean=None) -> float:
     """Stage: the gain per unit radiance. Fixed, or the clean capture's (auto exposure: set once in
     clean water and kept while the emulsion goes in); for a crop, that of the whole frame's clean
     capture (``frame_clean()`` renders it)."""
-    if reference is not None:
-        return reference.metadata["sensor"]["gain_per_radiance"]
+    if clean is not None:
+        return clean.metadata["sensor"]["gain_per_radiance"]
     if spec.camera.exposure != "auto":
         return spec.camera.exposure_gain
     ref = clean_stokes if clean_stokes is not None else stokes
@@ -136,13 +136,13 @@ def exposure_gain(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray 
 
 
 def develop_images(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray | None, gain: float,
-                   seed: int, k: int, reference: Capture | None):
+                   seed: int, k: int, clean: Capture | None):
     """Stage: the camera model on the sample's and the clean render (noise seeded from (seed, k, 1) and
     (seed, 0, 1)): (images, raw, clean_images, clean_raw). Without a clean render the sample is its
-    own reference, or the reference capture's images are reused."""
+    own reference, or the clean capture's images are reused."""
     images, raw = develop(spec, stokes, gain, [seed, k, 1])
-    if reference is not None:
-        return images, raw, reference.images, reference.raw
+    if clean is not None:
+        return images, raw, clean.images, clean.raw
     if clean_stokes is None:
         return images, raw, images, raw
     return (images, raw) + tuple(develop(spec, clean_stokes, gain, [seed, 0, 1]))
@@ -150,21 +150,22 @@ def develop_images(spec: SceneSpec, stokes: np.ndarray, clean_stokes: np.ndarray
 
 def capture(spec: SceneSpec, material: MaterialSpec, view: str, dose_ml: float, *,
             k: int, seed: int, label: str | None = None, spp: int | None = None,
-            clean_reference: bool = True, reference: Capture | None = None,
+            with_clean: bool = True, clean: Capture | None = None,
             progress=None, crop_placement: dict | None = None) -> tuple[Capture, Capture | None]:
-    """Render one sample and its clean reference. Returns (sample, clean) where ``clean`` is None
-    when the dose itself is 0 (the sample is its own clean reference) or ``clean_reference`` is False
-    (then the sample's CleanWater holds its own images: benchmarks only).
+    """Render one sample and its clean reference. Returns (sample, clean capture) where the clean
+    capture is None when the dose itself is 0 (the sample is its own clean reference), when ``clean``
+    is given, or when ``with_clean`` is False (then the sample's CleanWater holds its own images:
+    benchmarks only).
 
-    ``reference``: the clean (k = 0) capture of the same spec, material and view from an earlier
-    call (sweeps: one per object and view). Its images (CleanWater), ground truth and exposure gain
-    are reused instead of rendering the clean scene and tracing the ground truth again; ``clean``
-    is then None. With the same seed the bytes equal those of a call without it.
+    ``clean``: the clean (k = 0) capture of the same spec, material and view from an earlier call
+    (sweeps: one per object and view). Its images (CleanWater), ground truth and exposure gain are
+    reused instead of rendering the clean scene and tracing the ground truth again. With the same
+    seed the bytes equal those of a call without it.
 
     ``seed``: the render seed of both renders; the sensor noise is seeded from (seed, k, 1).
     ``progress``: a :class:`simscatter.progress.Progress` told when each stage starts (stderr only)."""
     samples, ref = capture_series(spec, material, view, [dose_ml], ks=[k], seed=seed, label=label, spp=spp,
-                                  clean_reference=clean_reference, reference=reference, progress=progress,
+                                  with_clean=with_clean, clean=clean, progress=progress,
                                   crop_placement=crop_placement)
     return samples[0], ref
 
@@ -192,87 +193,125 @@ SERIES_NOTE = ("these doses were rendered from one set of paths (simscatter_tank
 
 def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml, *,
                    ks, seed: int, label: str | None = None, spp: int | None = None,
-                   clean_reference: bool = True, reference: Capture | None = None,
+                   with_clean: bool = True, clean: Capture | None = None,
                    progress=None, crop_placement: dict | None = None) -> tuple[list[Capture], Capture | None]:
     """Render the samples of several doses [ml] (named by ``ks``) of one object-view from ONE set of
     paths, and their clean reference: (samples in the order of ``doses_ml``, clean or None, as
-    :func:`capture`). One dose renders exactly as :func:`capture` always has; several must share a
-    phase matrix (:func:`passes`) and be turbid, and their sidecars say so (``series_pass``).
-    ``crop_placement``: how the spec's crop (``render.crop_px``) was placed (the sidecar's ``crop``)."""
-    t = dict.fromkeys(("scene_build", "clean_render", "stokes_render", "ground_truth"), 0.0)
-    note = progress.note if progress is not None else _no_note
-    doses = [float(d) for d in doses_ml]
-    ks = [int(k) for k in ks]
-    if not doses or len(ks) != len(doses):
-        raise ValueError("capture_series needs one k per dose")
-    multi = len(doses) > 1
-    if multi and min(doses) <= 0:
-        raise SpecError("a shared pass holds turbid doses only (clean water renders on its own)")
-    with _stage(t, "scene_build"):
-        info = backend()
-        shot = Shot(spec, material, view, doses[0])  # refuses an unknown view
-        if reference is not None and (reference.metadata.get("view") != view
-                                      or reference.metadata.get("dose_index") != 0):
-            raise ValueError(f"reference {reference.name} is not the clean (k = 0) capture of view '{view}'")
-        placed = shot.placed
-        obj = object_name(label or placed.label)
-        mediums = [shot.medium] + [Shot(spec, material, view, d).medium for d in doses[1:]]
-        spp = spp or spec.render.spp
-        render_spec = rendered_spec(spec)   # the window's render size (a denoiser margin aside)
-    size = "{}x{} px, {} spp".format(*render_spec.image_size_px, spp)
-    clean_stokes = None
-    with _stage(t, "clean_render"):
-        if doses[0] > 0 and clean_reference and reference is None:
-            note(f"rendering the clean-water reference ({size})")
-            clean_stokes = render_clean(shot, seed, spp)
-    with _stage(t, "scene_build"):
-        scene = shot.series_scene(doses, spp=spp) if multi else shot.scene(spp=spp)
-        eff_spp = shot.sample_count(scene)
-    what = f"the {', '.join(f'{d:g}' for d in doses)} ml samples in one pass" if multi else f"the {doses[0]:g} ml sample"
-    # turbid vs clean render: 9.2 s vs 3.3 s at 30 ml (BENCHMARKS.md, phase function cost), so ~3x
-    note(f"rendering {what} ({size})", eta_s=3.0 * t["clean_render"] if t["clean_render"] > 0 else None)
-    with _stage(t, "stokes_render"):
-        stokes_all = shot.render_series(scene, seed, eff_spp) if multi else shot.render(scene, seed, eff_spp)[None]
-    note(f"rendered in {t['stokes_render']:.1f} s; tracing the ground truth" if reference is None
-         else f"rendered in {t['stokes_render']:.1f} s")
-    with _stage(t, "ground_truth"):
-        gt = reference.ground_truth if reference is not None else shot.trace(scene)
-    del scene
-    texture_meta = measure_texture(shot, gt)
-    if spec.render.denoise != "off":
-        note(f"denoising ({spec.render.denoise})")
-        with _stage(t, "denoise"):
-            stokes_all = np.stack([shot.denoise(s) for s in stokes_all])
-            if clean_stokes is not None:
-                clean_stokes = shot.denoise(clean_stokes)
-    gain = exposure_gain(spec, stokes_all[0], clean_stokes, reference,
-                         frame_clean=lambda: frame_clean_stokes(shot, seed, spp))
-    images, raw, clean_images, clean_raw = develop_images(spec, stokes_all[0], clean_stokes, gain, seed, ks[0], reference)
-    developed = [(images, raw)] + [develop(spec, st, gain, [seed, k, 1]) for st, k in zip(stokes_all[1:], ks[1:])]
+    :func:`capture`). Several doses must share a phase matrix (:func:`passes`) and be turbid, and
+    their sidecars say so (``series_pass``). ``crop_placement``: how the spec's crop
+    (``render.crop_px``) was placed (the sidecar's ``crop``)."""
+    st = _Series(spec, material, view, doses_ml, ks, seed, spp, label, with_clean, clean, progress)
+    st.build()              # the shot, the doses' media, the names
+    st.render_clean()       # clean water, first: a live Mie phase function would slow it
+    st.render_doses()       # every dose from one set of paths
+    st.trace()              # the ground truth (or the clean capture's)
+    st.denoise()            # render.denoise, before the camera
+    st.expose()             # the gain: fixed, or the clean frame's (auto)
+    st.develop()            # the camera model, noise seeded per dose
+    return st.captures(crop_placement)   # the sidecars and the captures
 
-    sensor = sensor_entry(spec, gain, render_spec.image_size_px,
-                                  camera.MOSAIC_ANGLES_DEG if developed[0][1] is not None else None)
-    common = dict(obj=obj, shot=shot, placed=placed, seed=seed, spp=eff_spp, variant=info.variant,
-                  camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
-                  texture=texture_meta, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info),
-                  denoise=denoise_entry(spec.render, eff_spp, (spec.width_px, spec.height_px)),
-                  quality=quality_entry(spec), crop=sidecar.crop_entry(spec, crop_placement, shot.margin_px))
 
-    def meta(name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
-        return sidecar.sample_sidecar(name=name, kk=kk, coeffs=coeffs, images=imgs,
-                                      lighting_spectrum=spectrum_effect(spec, coeffs), **common)
+class _Series:
+    """The stages of :func:`capture_series`, in their order; each fills what the next one reads."""
 
-    samples = []
-    for coeffs, k, (images, raw), stokes in zip(mediums, ks, developed, stokes_all):
-        name = f"{obj}_{view}_{k}"
-        m = meta(name, coeffs, k, images)
-        if multi:
-            sidecar.add(m, "series_pass", {"doses_ml": doses, "k": ks, "seed": seed, "note": SERIES_NOTE})
-        samples.append(Capture(name, images, clean_images, gt, m, t, raw,
-                               stokes.astype(np.float32)))
-    ref = None
-    if clean_stokes is not None:
-        name0 = f"{obj}_{view}_0"
-        ref = Capture(name0, clean_images, clean_images, gt, meta(name0, shot.clean_medium, 0, clean_images), t, clean_raw,
-                      clean_stokes.astype(np.float32))
-    return samples, ref
+    def __init__(self, spec, material, view, doses_ml, ks, seed, spp, label, with_clean, clean, progress):
+        self.doses = [float(d) for d in doses_ml]
+        self.ks = [int(k) for k in ks]
+        if not self.doses or len(self.ks) != len(self.doses):
+            raise ValueError("capture_series needs one k per dose")
+        self.multi = len(self.doses) > 1
+        if self.multi and min(self.doses) <= 0:
+            raise SpecError("a shared pass holds turbid doses only (clean water renders on its own)")
+        self.spec, self.material, self.view, self.seed, self.spp, self.label = spec, material, view, seed, spp, label
+        self.with_clean, self.clean = with_clean, clean
+        self.note = progress.note if progress is not None else _no_note
+        self.t = dict.fromkeys(("scene_build", "clean_render", "stokes_render", "ground_truth"), 0.0)
+        self.clean_stokes = None
+
+    def build(self) -> None:
+        spec, view, clean = self.spec, self.view, self.clean
+        with _timed(self.t, "scene_build"):
+            self.info = backend()
+            self.shot = Shot(spec, self.material, view, self.doses[0])  # refuses an unknown view
+            if clean is not None and (clean.metadata.get("view") != view or clean.metadata.get("dose_index") != 0):
+                raise ValueError(f"{clean.name} is not the clean (k = 0) capture of view '{view}'")
+            self.obj = object_name(self.label or self.shot.placed.label)
+            self.mediums = [self.shot.medium] + [Shot(spec, self.material, view, d).medium for d in self.doses[1:]]
+            self.spp = self.spp or spec.render.spp
+            self.render_spec = rendered_spec(spec)   # the window's render size (a denoiser margin aside)
+        self.size = "{}x{} px, {} spp".format(*self.render_spec.image_size_px, self.spp)
+
+    def render_clean(self) -> None:
+        with _timed(self.t, "clean_render"):
+            if self.doses[0] > 0 and self.with_clean and self.clean is None:
+                self.note(f"rendering the clean-water reference ({self.size})")
+                self.clean_stokes = render_clean(self.shot, self.seed, self.spp)
+
+    def render_doses(self) -> None:
+        shot, t = self.shot, self.t
+        with _timed(t, "scene_build"):
+            self.scene = shot.series_scene(self.doses, spp=self.spp) if self.multi else shot.scene(spp=self.spp)
+            self.eff_spp = shot.sample_count(self.scene)
+        what = (f"the {', '.join(f'{d:g}' for d in self.doses)} ml samples in one pass" if self.multi
+                else f"the {self.doses[0]:g} ml sample")
+        # turbid vs clean render: 9.2 s vs 3.3 s at 30 ml (BENCHMARKS.md, phase function cost), so ~3x
+        self.note(f"rendering {what} ({self.size})", eta_s=3.0 * t["clean_render"] if t["clean_render"] > 0 else None)
+        with _timed(t, "stokes_render"):
+            self.stokes = (shot.render_series(self.scene, self.seed, self.eff_spp) if self.multi
+                           else shot.render(self.scene, self.seed, self.eff_spp)[None])
+
+    def trace(self) -> None:
+        self.note(f"rendered in {self.t['stokes_render']:.1f} s" + ("; tracing the ground truth" if self.clean is None else ""))
+        with _timed(self.t, "ground_truth"):
+            self.gt = self.clean.ground_truth if self.clean is not None else self.shot.trace(self.scene)
+        del self.scene
+        self.texture = measure_texture(self.shot, self.gt)
+
+    def denoise(self) -> None:
+        if self.spec.render.denoise == "off":
+            return
+        self.note(f"denoising ({self.spec.render.denoise})")
+        with _timed(self.t, "denoise"):
+            self.stokes = np.stack([self.shot.denoise(s) for s in self.stokes])
+            if self.clean_stokes is not None:
+                self.clean_stokes = self.shot.denoise(self.clean_stokes)
+
+    def expose(self) -> None:
+        self.gain = exposure_gain(self.spec, self.stokes[0], self.clean_stokes, self.clean,
+                                  frame_clean=lambda: frame_clean_stokes(self.shot, self.seed, self.spp))
+
+    def develop(self) -> None:
+        spec, gain, seed, ks = self.spec, self.gain, self.seed, self.ks
+        images, raw, self.clean_images, self.clean_raw = develop_images(spec, self.stokes[0], self.clean_stokes, gain,
+                                                                        seed, ks[0], self.clean)
+        self.developed = [(images, raw)] + [develop(spec, st, gain, [seed, k, 1]) for st, k in zip(self.stokes[1:], ks[1:])]
+
+    def captures(self, crop_placement) -> tuple[list[Capture], Capture | None]:
+        spec, shot, info, view = self.spec, self.shot, self.info, self.view
+        placed, gt = shot.placed, self.gt
+        sensor = sensor_entry(spec, self.gain, self.render_spec.image_size_px,
+                              camera.MOSAIC_ANGLES_DEG if self.developed[0][1] is not None else None)
+        common = dict(obj=self.obj, shot=shot, placed=placed, seed=self.seed, spp=self.eff_spp, variant=info.variant,
+                      camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
+                      texture=self.texture, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info),
+                      denoise=denoise_entry(spec.render, self.eff_spp, (spec.width_px, spec.height_px)),
+                      quality=quality_entry(spec), crop=sidecar.crop_entry(spec, crop_placement, shot.margin_px))
+
+        def meta(name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
+            return sidecar.sample_sidecar(name=name, kk=kk, coeffs=coeffs, images=imgs,
+                                          lighting_spectrum=spectrum_effect(spec, coeffs), **common)
+
+        samples = []
+        for coeffs, k, (images, raw), stokes in zip(self.mediums, self.ks, self.developed, self.stokes):
+            name = f"{self.obj}_{view}_{k}"
+            m = meta(name, coeffs, k, images)
+            if self.multi:
+                sidecar.add(m, "series_pass", {"doses_ml": self.doses, "k": self.ks, "seed": self.seed, "note": SERIES_NOTE})
+            samples.append(Capture(name, images, self.clean_images, gt, m, self.t, raw, stokes.astype(np.float32)))
+        clean = None
+        if self.clean_stokes is not None:
+            name0 = f"{self.obj}_{view}_0"
+            clean = Capture(name0, self.clean_images, self.clean_images, gt,
+                            meta(name0, shot.clean_medium, 0, self.clean_images), self.t, self.clean_raw,
+                            self.clean_stokes.astype(np.float32))
+        return samples, clean

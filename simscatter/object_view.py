@@ -77,7 +77,7 @@ def render_object_view(spec, material, view: str, *, label: str | None, clean_se
             continue
         try:
             caps, _ = capture_series(spec, material, view, group, ks=[d.k for d in members], seed=members[0].seed,
-                                     label=label, reference=ref, progress=progress, crop_placement=placement)
+                                     label=label, clean=ref, progress=progress, crop_placement=placement)
         except Exception as exc:  # noqa: BLE001 - the pass's samples fail, the other passes go on
             for d in members:
                 yield Rendered(d.k, error=exc)

@@ -42,10 +42,10 @@ def real(tmp_path_factory, default_scene):
     for d in DOSES_ML:
         k = int(round(d / cal.DOSE_STEP_ML))  # real names: k = dose / 10 ml
         if d == 0:
-            cap, _ = capture(spec, mat, "front", 0.0, k=0, seed=DATA_SEED, clean_reference=False)
+            cap, _ = capture(spec, mat, "front", 0.0, k=0, seed=DATA_SEED, with_clean=False)
             ref = cap
         else:
-            cap, _ = capture(spec, mat, "front", d, k=k, seed=DATA_SEED, reference=ref)
+            cap, _ = capture(spec, mat, "front", d, k=k, seed=DATA_SEED, clean=ref)
         write_sample(out, cap)
     for p in (out / cal.MAT_DIR).glob("*.json"):
         p.unlink()

@@ -110,9 +110,9 @@ def test_capture_records_the_denoiser_and_its_measured_bias(variant, quick_spec)
     from simscatter.materials import load_material
     spec = quick_spec.with_overrides({"render.width_px": 32, "render.height_px": 27, "render.spp": 4})
     mat = load_material(spec.object.material)
-    off, _ = capture(spec, mat, "front", 30.0, k=3, seed=5, clean_reference=False)
+    off, _ = capture(spec, mat, "front", 30.0, k=3, seed=5, with_clean=False)
     on, _ = capture(spec.with_overrides({"render.denoise": "oidn"}), mat, "front", 30.0, k=3, seed=5,
-                    clean_reference=False)
+                    with_clean=False)
     assert off.metadata["denoise"] == {"method": "off"}
     d = on.metadata["denoise"]
     assert d["method"] == "oidn" and "Open Image Denoise" in d["library"]

@@ -23,7 +23,7 @@ def test_backscatter_truth_matches_the_sample_off_the_object(variant, quick_spec
     from simscatter.materials import load_material
     spec = quick_spec.with_overrides({"render.width_px": 32, "render.height_px": 27, "render.spp": 16})
     mat = load_material("resin")
-    sample, _ = capture(spec, mat, "front", 60.0, k=6, seed=3, spp=16, clean_reference=False)
+    sample, _ = capture(spec, mat, "front", 60.0, k=6, seed=3, spp=16, with_clean=False)
     tr = compute_truth(spec, mat, "front", 60.0, seed=3, spp=16, gain=sample.metadata["sensor"]["gain_per_radiance"])
     mask, img = sample.ground_truth.mask, sample.images.astype(np.float64)
     np.testing.assert_array_equal(tr.mask, mask)
@@ -53,7 +53,7 @@ def test_under_a_denoiser_the_truth_renders_are_denoised_like_the_sample(variant
     from simscatter.materials import load_material
     mat = load_material("resin")
     spec = quick_spec.with_overrides({"render.spp": 4, "render.denoise": "oidn"})
-    sample, _ = capture(spec, mat, "front", 60.0, k=6, seed=3, clean_reference=False)
+    sample, _ = capture(spec, mat, "front", 60.0, k=6, seed=3, with_clean=False)
     gain = sample.metadata["sensor"]["gain_per_radiance"]
     den = compute_truth(spec, mat, "front", 60.0, seed=3, spp=4, gain=gain)
     raw = compute_truth(spec.with_overrides({"render.denoise": "off"}), mat, "front", 60.0, seed=3, spp=4, gain=gain)

@@ -88,7 +88,7 @@ def test_compare_means_flags_a_shift():
 
 def test_reference_values_are_stored():
     """The stored LLVM reference: its render, seeds (not the check's), finite means and errors."""
-    ref = json.loads(gpu_check.REFERENCE.read_text())
+    ref = json.loads(gpu_check.STORED.read_text())
     assert ref["variant"].startswith("llvm") and ref["spp"] == gpu_check.REF_SPP
     assert not set(ref["seeds"]) & set(gpu_check.CHECK_SEEDS)
     m, se = np.array(ref["mean"]), np.array(ref["standard_error"])

@@ -66,13 +66,13 @@ def test_the_sidecar_names_the_preset_and_what_was_set_over_it(variant, quick_sp
     from simscatter.materials import load_material
     from simscatter.quality import describe
     mat = load_material(quick_spec.object.material)
-    cap, _ = capture(quick_spec, mat, "front", 30.0, k=3, seed=5, clean_reference=False)
+    cap, _ = capture(quick_spec, mat, "front", 30.0, k=3, seed=5, with_clean=False)
     assert cap.metadata["quality"] == {"preset": "custom", "overridden": {}, "measured": None}
     assert "not measured" in describe(cap.metadata["quality"])
     # the dataset preset on the quick scene's 64 x 54 frame: the size is set over it, so no
     # measurement is claimed; its spp and denoiser do come from the preset
     spec = quick_spec.with_overrides({"render.quality": "dataset"})
-    cap, _ = capture(spec, mat, "front", 30.0, k=3, seed=5, clean_reference=False)
+    cap, _ = capture(spec, mat, "front", 30.0, k=3, seed=5, with_clean=False)
     q = cap.metadata["quality"]
     assert q["preset"] == "dataset" and q["overridden"] == {"render.width_px": 64, "render.height_px": 54}
     assert q["measured"] is None and cap.metadata["denoise"]["method"] == QUALITY_PRESETS["dataset"]["denoise"]

@@ -141,12 +141,12 @@ def test_reference_reuse_gives_the_same_bytes(variant, quick_spec):
     full, clean = capture(spec, mat, "front", 30.0, k=3, seed=4)
     ref, none = capture(spec, mat, "front", 0.0, k=0, seed=4)
     assert none is None
-    reused, again = capture(spec, mat, "front", 30.0, k=3, seed=4, reference=ref)
+    reused, again = capture(spec, mat, "front", 30.0, k=3, seed=4, clean=ref)
     assert again is None and reused.timings_s["clean_render"] < 1e-3
     assert mat_bytes(reused) == mat_bytes(full) and sidecar_bytes(reused) == sidecar_bytes(full)
     assert mat_bytes(ref) == mat_bytes(clean)
     with pytest.raises(ValueError, match="clean"):
-        capture(spec, mat, "left", 30.0, k=3, seed=4, reference=ref)
+        capture(spec, mat, "left", 30.0, k=3, seed=4, clean=ref)
 
 
 # ---- the sweep ---------------------------------------------------------------------------------

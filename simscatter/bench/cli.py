@@ -68,7 +68,7 @@ def _efficiency(spec, material, dose_ml, spp):
 def _ours(spec, material, dose_ml, seed, out):
     from ..writers.mus_polar3d import write_sample
     t0 = time.perf_counter()
-    sample, _ = capture(spec, material, "front", dose_ml, k=3, seed=seed, clean_reference=False)
+    sample, _ = capture(spec, material, "front", dose_ml, k=3, seed=seed, with_clean=False)
     t1 = time.perf_counter()
     write_sample(out, sample)
     t = dict(sample.timings_s, write=time.perf_counter() - t1)
@@ -312,7 +312,7 @@ def _reuse(spec, material, doses, seed) -> tuple[float, float]:
     t1 = time.perf_counter()
     ref, _ = capture(spec, material, "front", 0.0, k=0, seed=seed)
     for k, d in enumerate(doses[1:], start=1):
-        capture(spec, material, "front", d, k=k, seed=seed, reference=ref)
+        capture(spec, material, "front", d, k=k, seed=seed, clean=ref)
     return t1 - t0, time.perf_counter() - t1
 
 

@@ -19,7 +19,7 @@ its disk cache: ``drjit.detail.launch_stats``):
 Writes ``gpu_check_<variant>.json`` and ``gpu_check_<variant>.md`` (a section for BENCHMARKS.md) to
 ``--out`` and ends with one line ``gpu-check: <variant>: PASS|FAIL, full-size capture N s``.
 ``--quick`` shrinks the tests, the benchmark and the capture (the test suite runs it that way);
-``--record-reference`` (LLVM only) renders the reference seeds and rewrites the stored values.
+``--record`` (LLVM only) renders the stored seeds and rewrites the stored values.
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ from ..config import SpecError
 from . import code_commit
 
 ROOT = Path(__file__).resolve().parents[2]
-REFERENCE = ROOT / "simscatter" / "render" / "data" / "gpu_check_reference.json"
+STORED = ROOT / "simscatter" / "render" / "data" / "gpu_check_reference.json"
 #: the fixed small render of the region means: default rig, front view, camera noise off
 REF_SIZE_PX, REF_SPP, REF_DOSE_ML = (64, 54), 16, 30.0
 REF_SEEDS, CHECK_SEEDS = range(1001, 1017), range(1, 17)
@@ -130,7 +130,7 @@ def compare_means(values: np.ndarray, ref: dict) -> dict:
             "regions": table}
 
 
-def record_reference(info) -> dict:
+def record_stored(info) -> dict:
     values = region_means(REF_SEEDS)
     ref = {"what": "region means of S0, S1, S2 (rows: object, backdrop) of simscatter.bench.gpu_check's fixed render",
            "scene": "scenes/mus_polar3d.toml, front view, camera noise off", "width_px": REF_SIZE_PX[0],
@@ -139,7 +139,7 @@ def record_reference(info) -> dict:
            "commit": code_commit(), "date": datetime.date.today().isoformat(),
            "mean": values.mean(0).tolist(), "standard_error": (values.std(0, ddof=1) / np.sqrt(len(values))).tolist(),
            "per_seed": values.tolist()}
-    REFERENCE.write_text(json.dumps(ref, indent=1) + "\n")
+    STORED.write_text(json.dumps(ref, indent=1) + "\n")
     return ref
 
 
@@ -269,7 +269,7 @@ def main(argv=None) -> int:
     ap = ArgumentParser(prog="python -m simscatter.bench.gpu_check", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shrink the tests, the benchmark and the capture")
     ap.add_argument("--out", default="out/gpu-check", help="folder for the JSON and the Markdown table")
-    ap.add_argument("--record-reference", action="store_true",
+    ap.add_argument("--record", action="store_true",
                     help="render the reference seeds (LLVM only) and rewrite render/data/gpu_check_reference.json")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -282,13 +282,13 @@ def main(argv=None) -> int:
         raise SpecError(str(exc)) from None
     if not info.is_jit:
         raise SpecError(f"the {info.variant} variant cannot run simscatter_tank; the check needs LLVM or CUDA")
-    if args.record_reference and not info.variant.startswith("llvm"):
-        raise SpecError(f"--record-reference stores LLVM values; this process runs {info.variant}")
-    if not args.record_reference and not REFERENCE.is_file():
-        raise SpecError(f"no reference values at {REFERENCE}; record them with --record-reference on LLVM")
-    if args.record_reference:
-        ref = record_reference(info)
-        print(f"recorded {REFERENCE} ({ref['variant']}, seeds {ref['seeds'][0]}-{ref['seeds'][-1]}, commit {ref['commit']})")
+    if args.record and not info.variant.startswith("llvm"):
+        raise SpecError(f"--record stores LLVM values; this process runs {info.variant}")
+    if not args.record and not STORED.is_file():
+        raise SpecError(f"no stored values at {STORED}; record them with --record on LLVM")
+    if args.record:
+        ref = record_stored(info)
+        print(f"recorded {STORED} ({ref['variant']}, seeds {ref['seeds'][0]}-{ref['seeds'][-1]}, commit {ref['commit']})")
         return 0
 
     t0 = time.perf_counter()
@@ -299,7 +299,7 @@ def main(argv=None) -> int:
     print("gpu-check: 1/5 tests against volpath and the white furnace", file=sys.stderr)
     r["tests"] = run_tests(info.variant, args.quick)
     print("gpu-check: 2/5 region means against the LLVM reference", file=sys.stderr)
-    ref = json.loads(REFERENCE.read_text())
+    ref = json.loads(STORED.read_text())
     counts = {}
     with kernel_counts(counts):
         values = region_means(CHECK_SEEDS)

@@ -434,7 +434,7 @@ def schechner_karpel_check(spec, dose_ml: float, st: Settings, shape: str = "sph
     sp = sized(spec, st.sk_width_px, st.sk_height_px,
                **{"object.shape": shape, "camera.noise": "off", "render.denoise": "off"})  # never denoised
     mat = load_material(sp.object.material)
-    cap, _ = capture(sp, mat, "front", dose_ml, k=1, seed=st.seed, spp=st.sk_spp, clean_reference=False)
+    cap, _ = capture(sp, mat, "front", dose_ml, k=1, seed=st.seed, spp=st.sk_spp, with_clean=False)
     gain = cap.metadata["sensor"]["gain_per_radiance"]
     tr = compute_truth(sp, mat, "front", dose_ml, seed=st.seed, spp=int(cap.metadata["spp"]), gain=gain)
     gt = cap.ground_truth
