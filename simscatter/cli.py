@@ -326,7 +326,7 @@ def _plot_medium(path: Path, rows, fit) -> None:
 
 
 
-# --------------------------------------------------------------------------- evaluate (issue 8)
+# --------------------------------------------------------------------------- evaluate
 
 
 @main.command()
@@ -573,7 +573,7 @@ def pretrain(scene_path, objects_spec, out_dir, workers, scheduler, kind, thread
 
 
 # ----------------------------------------------------------------------------------------------
-# simscatter validate (issue 6): Eq. 1 vs renders, Beer-Lambert, Malus' law -> a report
+# simscatter validate: Eq. 1 vs renders, Beer-Lambert, Malus' law -> a report
 
 @main.command()
 @click.option("--scene", "scene_path", required=True, type=click.Path(), help="scene TOML (the rig)")
@@ -622,7 +622,7 @@ def validate(scene_path, out_dir, quick, width, height, spp, n_seeds, seed, dose
 
 
 # ----------------------------------------------------------------------------------------------
-# simscatter export (issue 15): the tree the authors' training repositories read
+# simscatter export: the tree the authors' training repositories read
 
 @main.command()
 @click.option("--dataset", "dataset_dir", required=True, help="folder in the MuS-Polar3D layout (a sweep or render output)")
@@ -648,7 +648,7 @@ def export(dataset_dir, target, out_dir) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# simscatter calibrate and table3 (issue 16): fit the twin to captures; the paper's Table III
+# simscatter calibrate and table3: fit the twin to captures; the paper's Table III
 
 @main.command()
 @click.option("--real", "real_dir", required=True, help="captures in the MuS-Polar3D layout (MuS-Polar3D_Mat/*.mat)")

@@ -4,15 +4,11 @@
 - ``LUMINANCE``: Rec. 709 / sRGB luminance weights (Y of linear sRGB = CIE Y): a mesh's RGB colours as
   the monochrome camera sees them, and the grayscale of Mitsuba's RGB ``stokes`` output.
 - ``cie_y_bar()``: the CIE 1931 2-degree colour-matching function y-bar (CIE 015:2018), 360-830 nm
-  in 1 nm steps, from ``colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]``. Until this
-  version the response was a 5 nm table copied by hand; it equals colour-science's values at those
-  wavelengths to within 1e-7 (the copy's rounding), and the 1 nm data changes its integral over
-  360-830 nm by -1.1e-6 relative (the copy was interpolated linearly between 5 nm nodes).
+  in 1 nm steps, from ``colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]``.
 - ``illuminant(name)``: the relative spectral power distribution of a CIE illuminant
   (``colour.SDS_ILLUMINANTS``), scaled to 1 at 560 nm (the CIE's normalisation point), 0 outside
   the table's range. ``lighting.spectrum`` names one for the room light and the ceiling panel;
-  their ``radiance`` values are then the radiance at 560 nm. "flat" is the spectrally flat light of
-  earlier versions (the same bytes).
+  their ``radiance`` values are then the radiance at 560 nm. "flat" is spectrally flat light.
 
 colour-science is imported only when a spectrum is asked for (it takes ~2 s to import).
 """

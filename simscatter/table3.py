@@ -26,7 +26,7 @@ CSV_NAME = "table3.csv"
 DOSE_RANGE_ML = (10.0, 60.0)
 #: the MuS-Polar3D paper, Table III: (PSNR [dB], SSIM) of the built-in methods' counterparts
 PAPER = {"identity": (15.48, 0.5248), "retinex": (12.25, 0.4286), "dcp": (21.40, 0.8541)}
-#: the retune targets (issue 16): raw within these of the paper; DCP above raw, Retinex below
+#: the twin's targets: raw within these of the paper; DCP above raw, Retinex below
 RAW_TOL_DB = 1.0
 RAW_TOL_SSIM = 0.05
 

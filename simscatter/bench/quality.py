@@ -40,7 +40,7 @@ TEST_SEEDS = (77, 78)
 SPPS = (1, 4, 16, 64, 256)
 #: (OIDN 2.5.1 on the CPU gives "balanced" the same output as "high", bit for bit: not listed)
 DENOISERS = ("off", "oidn four high", "oidn three high", "oidn three fast")
-#: the "dataset" bar (issue 27): S0 error on the object <= 3x sensor at every dose, DoP error, AoP bias
+#: the "dataset" bar: S0 error on the object <= 3x sensor at every dose, DoP error, AoP bias
 BAR_S0_X_SENSOR, BAR_DOP, BAR_AOP_BIAS_DEG = 3.0, 0.02, 3.0
 RECORD = "quality.json"
 

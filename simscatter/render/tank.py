@@ -600,9 +600,7 @@ def _class(variant: str):
                     def spawn_p(d):
                         return dr.select(scatter, mei.p, si.spawn_ray(d).o)
 
-                    # drawn outside the branch: drawn inside it, the noise rose (0.218 -> 0.273 on the
-                    # object at 0 ml, docs/experiments.md), most likely because the generator's advance did
-                    # not leave the symbolic conditional and later draws repeated these
+                    # drawn before the symbolic branch: every lane's generator advances alike (docs/experiments.md)
                     u_y = mi.Point2f(rng.next_float32(), rng.next_float32())
                     u_wall = rng.next_float32()
                     if nee:   # symbolic: packets with no vertex skip the connection

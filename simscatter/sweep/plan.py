@@ -269,7 +269,7 @@ class Job:
     exr: bool = False                  # also write MuS-Polar3D_EXR/<name>.exr (Stokes, depth, normals)
     separate: bool = False             # also render the diffuse/specular split (simscatter/separation.py)
     #: turbid doses rendered from one set of paths (capture.passes): 0 = all that share a phase
-    #: matrix, 1 = each dose its own render (as before the dose series)
+    #: matrix, 1 = each dose its own render
     doses_per_pass: int = 1
     #: (width, height) [px]: render a window of the frame placed around the object (simulate/crop.py),
     #: from the clean sample's seed; () = the whole frame
