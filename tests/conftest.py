@@ -1,6 +1,9 @@
-"""Shared fixtures: the shipped scenes' paths, a CLI runner, a scene-file factory, the variant, and the
-``requires_jit`` marker (skips a test when only the scalar variant is available)."""
+"""Shared fixtures: the shipped scenes' paths, a CLI runner, a scene-file factory, the variant, and
+Dr.Jit's JIT variant for the tests that need one: the ``jit`` fixture ((mi, dr) of it) and the
+``requires_jit`` marker, with one policy: where only the scalar fallback exists (no libLLVM >= 16)
+they are skipped, with that reason."""
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -13,12 +16,30 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "requires_jit: needs the LLVM or CUDA variant (skipped in the scalar fallback)")
 
 
+JIT_REASON = "needs a JIT variant (LLVM or CUDA); the scalar fallback renders with volpath (see `simscatter info`)"
+
+
+def _jit_or_skip():
+    from simscatter.render import variant as v
+    info = v.setup()
+    if not info.is_jit:
+        pytest.skip(JIT_REASON)
+    return info
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
     if item.get_closest_marker("requires_jit") is not None:
-        from simscatter.render import variant as v
-        if not v.setup().is_jit:
-            pytest.skip("needs a JIT variant (LLVM or CUDA); the scalar fallback renders with volpath")
+        _jit_or_skip()
+
+
+@pytest.fixture(scope="session")
+def jit():
+    """The JIT variant, set up: ``jit.mi``, ``jit.dr``, ``jit.variant`` (its name), ``jit.info``."""
+    info = _jit_or_skip()
+    import drjit as dr
+    import mitsuba as mi
+    return SimpleNamespace(mi=mi, dr=dr, variant=info.variant, info=info)
 
 
 @pytest.fixture(scope="session")

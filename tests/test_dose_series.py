@@ -12,17 +12,6 @@ import pytest
 from simscatter._paths import data_dir
 
 
-@pytest.fixture(scope="module")
-def mi_dr():
-    from simscatter.render import variant
-    info = variant.setup()
-    if info.variant.startswith("scalar"):
-        pytest.fail("the dose series needs a JIT variant (LLVM >= 16): see `simscatter info`")
-    import drjit as dr
-    import mitsuba as mi
-    return mi, dr
-
-
 def _direct(n, L_f, sig_s, sig_t, terms):
     """W_d[k] of dose_mix as direct products in extended precision (x86 long double reaches 1e4932;
     11.5^300 overflows float64): sig_s, sig_t (doses, 4) [1/m]; terms [(c (4,), L)]."""
@@ -34,13 +23,13 @@ def _direct(n, L_f, sig_s, sig_t, terms):
 
 
 @pytest.mark.parametrize("n", [0, 1, 7, 50, 120, 300])
-def test_log_space_weights_match_direct_products(mi_dr, n):
+def test_log_space_weights_match_direct_products(jit, n):
     if np.finfo(np.longdouble).maxexp < 2000:
         pytest.skip("needs an extended-precision long double for the reference products")
     """(c_d / c_j)^n spans 1e-230 .. 1e230 here: float32 products overflow near n = 50, the
     log-space weights match float64 products to 1e-4 wherever they are above 1e-30."""
     from simscatter.render.tank import dose_mix
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     rng = np.random.default_rng(n)
     conc = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])          # 10-60 ml
     k_s = np.array([1.9, 1.4, 1.1, 0.8])                      # per wavelength, 1/m per unit
@@ -70,7 +59,7 @@ def _quick(**overrides):
     return load_scene(data_dir("scenes") / "quick.toml").with_overrides(overrides)
 
 
-def test_one_dose_pass_equals_the_single_dose_render(mi_dr):
+def test_one_dose_pass_equals_the_single_dose_render(jit):
     """The same paths (a one-dose pass draws no hero dose): equal to float rounding."""
     from simscatter.materials import load_material
     from simscatter.simulate import Shot
@@ -106,7 +95,7 @@ def _const_medium(base, sigma_t, albedo):
                                sigma_a_per_m=(float(sigma_t * (1 - albedo)),) * n)
 
 
-def test_white_furnace_with_several_doses_per_pass(mi_dr):
+def test_white_furnace_with_several_doses_per_pass(jit):
     """Non-absorbing water at sigma_t 2, 8 and 20 /m with the Mie phase matrix, in one pass:
     S0 = 1 and S1 = S2 = 0 at every dose."""
     from simscatter.medium import coefficients
@@ -120,13 +109,13 @@ def test_white_furnace_with_several_doses_per_pass(mi_dr):
         assert abs(s[d][..., 1].mean()) < 0.01 and abs(s[d][..., 2].mean()) < 0.01
 
 
-def test_beer_lambert_with_several_doses_per_pass(mi_dr):
+def test_beer_lambert_with_several_doses_per_pass(jit):
     """Purely absorbing water at sigma_t 1, 3 and 6 /m in one pass (with a scattering 30 ml dose
     beside them): over the pixels that look through the water, the mean S0 of each dose is the mean
     of exp(-sigma_t l), l the length of each pixel's central camera ray in the water box (2%)."""
     from simscatter.medium import coefficients
     from simscatter.render.stokes import render_dose_series
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     base = coefficients(_quick(), 30.0)
     sig = np.array([1.0, 3.0, 6.0])
     spec, scene = _matched_tank({}, [base] + [_const_medium(base, s, 0.0) for s in sig], 256)
@@ -148,7 +137,7 @@ def test_beer_lambert_with_several_doses_per_pass(mi_dr):
 
 
 @pytest.mark.slow
-def test_each_dose_of_a_pass_is_unbiased_against_its_own_render(mi_dr):
+def test_each_dose_of_a_pass_is_unbiased_against_its_own_render(jit):
     """Default rig (vase, resin, panel and room light), 32x27 px, doses 10-60 ml in one pass: each
     dose's S0, S1, S2 means over the object, the backdrop and the frame within 3 standard errors of
     that dose's own render, and the per-pixel z-scores of S0 spread about 1."""
@@ -181,7 +170,7 @@ def test_each_dose_of_a_pass_is_unbiased_against_its_own_render(mi_dr):
         assert 0.7 < spread < 1.4, (dose, spread)
 
 
-def test_phase_groups(mi_dr):
+def test_phase_groups(jit):
     """Intralipid (no host-index offset): every turbid dose in one group, clean water in none; a
     milk's host index moves with the dose, so its doses split where the rounded index changes."""
     from simscatter.medium import phase_groups
@@ -205,7 +194,7 @@ def _sidecars(out):
     return {p.stem: json.loads(p.read_text()) for p in sorted((out / "MuS-Polar3D_Mat").glob("*.json"))}
 
 
-def test_render_several_doses_in_one_pass(mi_dr, tmp_path, cli):
+def test_render_several_doses_in_one_pass(jit, tmp_path, cli):
     """``render --dose-ml 10,30,60``: one sample per dose from one pass, the clean reference once;
     the sidecars name the pass, its doses and seed; each dose's image differs from the others."""
     scene = str(data_dir("scenes") / "quick.toml")
@@ -226,7 +215,7 @@ def test_render_several_doses_in_one_pass(mi_dr, tmp_path, cli):
     assert bad.exit_code == 2 and "--index" in bad.output and not (tmp_path / "b").exists()
 
 
-def test_sweep_shares_a_pass_by_default_and_resumes_byte_identical(mi_dr, tmp_path, cli):
+def test_sweep_shares_a_pass_by_default_and_resumes_byte_identical(jit, tmp_path, cli):
     """A sweep renders an object-view's turbid doses in one pass (``--doses-per-pass 1``: each its
     own, as before); a deleted sample is rendered again with the same bytes (the whole pass reruns,
     only the missing sample lands); ``--independent-doses`` refuses a shared pass."""
@@ -249,7 +238,7 @@ def test_sweep_shares_a_pass_by_default_and_resumes_byte_identical(mi_dr, tmp_pa
     assert bad.exit_code == 2 and "--doses-per-pass 1" in bad.output
 
 
-def test_pretrain_several_doses_per_configuration(mi_dr, tmp_path, cli):
+def test_pretrain_several_doses_per_configuration(jit, tmp_path, cli):
     """``pretrain --count 4 --doses-per-config 2``: two drawn configurations, each a clean capture and
     two doses (k = 1, 2 by increasing dose) from one pass; a count it does not divide is refused."""
     scene = str(data_dir("scenes") / "quick.toml")
@@ -271,7 +260,7 @@ def test_pretrain_several_doses_per_configuration(mi_dr, tmp_path, cli):
     assert bad.exit_code == 2 and "divide" in bad.output and not (tmp_path / "q").exists()
 
 
-def test_a_second_pass_with_other_doses_pose_and_seed_compiles_no_kernel(mi_dr):
+def test_a_second_pass_with_other_doses_pose_and_seed_compiles_no_kernel(jit):
     """The doses' coefficients reach the kernel as device arrays, not literals: after one pass, a pass
     over three other doses, another view, yaw and seed launches only kernels already compiled
     (Dr.Jit's kernel history; the first scene is released first, as captures do: every live phase
@@ -279,7 +268,7 @@ def test_a_second_pass_with_other_doses_pose_and_seed_compiles_no_kernel(mi_dr):
     import gc
     from simscatter.materials import load_material
     from simscatter.simulate import Shot
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     spec = _quick(**{"render.width_px": 16, "render.height_px": 14})
     mat = load_material(spec.object.material)
 

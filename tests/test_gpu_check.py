@@ -12,13 +12,6 @@ from simscatter.bench import gpu_check
 from simscatter.render import stokes
 
 
-@pytest.fixture(scope="module")
-def jit(variant):
-    if not variant.is_jit:
-        pytest.skip("kernel history and launches: JIT variants only")
-    return variant
-
-
 def test_second_capture_compiles_no_new_kernel(jit):
     """Default rig, 32x27 px: the second capture (10 ml instead of 30, yaw 25 deg, left view, seed 2)
     launches only kernels the first launched. The control: a second capture that also changes

@@ -421,3 +421,15 @@ def test_messages_name_what_the_user_typed_not_internals(tmp_path, quick_scene, 
     helps = {cmd: cli([cmd, "--help"]).output for cmd in ("evaluate", "calibrate")}
     assert "three renders per turbid sample" in helps["evaluate"] and "one render per sample" not in helps["evaluate"]
     assert "exposure gain is held" in " ".join(helps["calibrate"].split())
+
+
+def test_atomic_writes_leave_no_temporary_and_keep_the_usual_mode(tmp_path):
+    import stat
+    from simscatter._atomic import FILE_MODE, atomic_path, atomic_write
+    p = atomic_write(tmp_path / "a.csv", b"x\n")
+    assert p.read_bytes() == b"x\n" and stat.S_IMODE(p.stat().st_mode) == FILE_MODE
+    with pytest.raises(RuntimeError):
+        with atomic_path(tmp_path / "a.csv") as tmp:
+            Path(tmp).write_bytes(b"half")
+            raise RuntimeError("killed mid-write")
+    assert p.read_bytes() == b"x\n" and sorted(q.name for q in tmp_path.iterdir()) == ["a.csv"]

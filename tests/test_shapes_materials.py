@@ -174,3 +174,12 @@ def test_ply_triangle_strips_are_triangulated(tmp_path, encoding):
     assert len(m.faces) == 2 * (nx - 1) * (ny - 1)
     assert m.area == pytest.approx((nx - 1) * (ny - 1))
     assert np.allclose(m.face_normals, [0, 0, 1])
+
+
+def test_object_pose_turns_the_object_before_the_view():
+    from simscatter.shapes import object_rotation, rotation_matrix, view_rotation
+    assert np.allclose(object_rotation("left"), view_rotation("left"))
+    r = object_rotation("front", yaw_deg=90.0, tilt_deg=0.0)
+    assert np.allclose(r @ [1, 0, 0], [0, 0, -1])  # the object's +x turned away from the camera
+    assert np.allclose(object_rotation("top", 30.0, 10.0),
+                       view_rotation("top") @ rotation_matrix("y", 30.0) @ rotation_matrix("x", 10.0))

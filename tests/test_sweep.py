@@ -414,25 +414,8 @@ def test_pretrain_draws_pose_and_can_draw_turbidity_in_ntu(variant, quick_scene,
     assert r.exit_code == 2 and "--ntu-range" in r.output
 
 
-def test_object_pose_turns_the_object_before_the_view():
-    from simscatter.shapes import object_rotation, rotation_matrix, view_rotation
-    assert np.allclose(object_rotation("left"), view_rotation("left"))
-    r = object_rotation("front", yaw_deg=90.0, tilt_deg=0.0)
-    assert np.allclose(r @ [1, 0, 0], [0, 0, -1])  # the object's +x turned away from the camera
-    assert np.allclose(object_rotation("top", 30.0, 10.0),
-                       view_rotation("top") @ rotation_matrix("y", 30.0) @ rotation_matrix("x", 10.0))
 
 
-def test_atomic_writes_leave_no_temporary_and_keep_the_usual_mode(tmp_path):
-    import stat
-    from simscatter._atomic import FILE_MODE, atomic_path, atomic_write
-    p = atomic_write(tmp_path / "a.csv", b"x\n")
-    assert p.read_bytes() == b"x\n" and stat.S_IMODE(p.stat().st_mode) == FILE_MODE
-    with pytest.raises(RuntimeError):
-        with atomic_path(tmp_path / "a.csv") as tmp:
-            Path(tmp).write_bytes(b"half")
-            raise RuntimeError("killed mid-write")
-    assert p.read_bytes() == b"x\n" and sorted(q.name for q in tmp_path.iterdir()) == ["a.csv"]
 
 
 # ---- one folder, one kind; changes the project made; inputs of unfinished samples (issue 28) ----

@@ -6,18 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from simscatter.render import variant
 
 N_W, N_G, N_A = 1.3347, 1.525, 1.000277
 pytestmark = pytest.mark.requires_jit  # simscatter_tank is a JIT kernel; the scalar fallback renders with volpath
-
-
-@pytest.fixture(scope="module")
-def mi_dr():
-    variant.setup()
-    import drjit as dr
-    import mitsuba as mi
-    return mi, dr
 
 
 def _trace_layers(d, hw, hg, ha):
@@ -33,12 +24,12 @@ def _trace_layers(d, hw, hg, ha):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("rho_m", [0.0, 0.3, 0.9, 1.6])
-def test_layer_jacobian_matches_brute_force_ray_sampling(mi_dr, rho_m):
+def test_layer_jacobian_matches_brute_force_ray_sampling(jit, rho_m):
     """d omega / dA on the far plane: rays shot uniformly into a small cone around the solved
     direction, traced through water, glass and air, counted in a small square around the target.
     rho = 1.6 m through 0.44 m of air is 74 deg in air, 46 deg in water: 2.3 deg from the critical angle."""
     from simscatter.render.tank import layer_jacobian, solve_layers
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     hw, hg, ha = 0.1, 0.008, 0.44
     s, conv = solve_layers(dr, mi.Float(hw), mi.Float(hg), mi.Float(ha), mi.Float(rho_m), N_W, N_G, N_A)
     assert bool(conv[0])
@@ -69,10 +60,10 @@ def test_layer_jacobian_matches_brute_force_ray_sampling(mi_dr, rho_m):
     assert abs(1 / r2 * (hw + hg + ha) / np.sqrt(r2) - est) > 0.1 * est
 
 
-def test_layer_jacobian_limits(mi_dr):
+def test_layer_jacobian_limits(jit):
     """Equal indices: cos / r^2 on a plane parallel to the layers. On the normal: apparent depth."""
     from simscatter.render.tank import layer_jacobian
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     h, n = 0.5, 1.3
     for s in (0.0, 0.4, 0.9):
         jac, cw, ca = layer_jacobian(dr, mi.Float(s), h / 3, h / 3, h / 3, n, n, n)
@@ -82,12 +73,12 @@ def test_layer_jacobian_limits(mi_dr):
     assert float(jac[0]) == pytest.approx(1 / (N_W ** 2 * (0.1 / N_W + 0.008 / N_G + 0.44 / N_A) ** 2), rel=1e-5)
 
 
-def test_russian_roulette_survival(mi_dr):
+def test_russian_roulette_survival(jit):
     """Below the cap depth a path whose throughput has not fallen always survives (no 1/0.95 boost
     at every reflection of light trapped in the box); a fallen throughput is its own survival
     probability; beyond the cap depth survival is at most 0.95, so every path ends."""
     from simscatter.render.tank import RR_CAP_DEPTH, rr_survival
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     thr = mi.Float([0.01, 0.5, 0.97, 1.0, 3.0])
     below = np.array(rr_survival(dr, thr, mi.UInt32(RR_CAP_DEPTH)))
     above = np.array(rr_survival(dr, thr, mi.UInt32(RR_CAP_DEPTH + 1)))
@@ -100,11 +91,11 @@ def test_russian_roulette_survival(mi_dr):
         mi.load_dict({"type": tank.PLUGIN, "rr_cap_depth": -1})
 
 
-def test_solver_converges_over_the_rig(mi_dr):
+def test_solver_converges_over_the_rig(jit):
     """Water 0-0.3 m, glass 8 mm, air 5 mm-0.6 m, offsets 0-1.5 m: converged nearly everywhere,
     and where it says so the offset matches."""
     from simscatter.render.tank import solve_layers
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     rng = np.random.default_rng(1)
     n = 100_000
     hw, ha, rho = rng.uniform(0, 0.3, n), rng.uniform(0.005, 0.6, n), rng.uniform(0, 1.5, n)
@@ -118,13 +109,13 @@ def test_solver_converges_over_the_rig(mi_dr):
 
 
 @pytest.fixture(scope="module")
-def quick_tank(mi_dr):
+def quick_tank(jit):
     from simscatter.config import load_scene as load_spec
     from simscatter.materials import load_material
     from simscatter.render import tank
     from simscatter.simulate import Shot
     from simscatter._paths import data_dir
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     spec = load_spec(data_dir("scenes") / "quick.toml")
     scene = Shot(spec, load_material(spec.object.material), "front", 0.0).scene(albedo=False, spp=4)
     integ = mi.load_dict(tank.integrator_dict(spec))
@@ -142,12 +133,12 @@ def _dielectric_chain(mi, dr, shape, p, normal, d_in, wl):
     return si.to_world_mueller(w * bs.pdf, -bs.wo, si.wi), si.to_world(bs.wo)
 
 
-def test_fresnel_chain_matches_mitsuba_dielectrics(quick_tank, mi_dr):
+def test_fresnel_chain_matches_mitsuba_dielectrics(quick_tank, jit):
     """The closed-form chain (one basis, mueller.specular_transmission) equals the product of the
     water cube's and the glass cube's dielectric BSDFs on the same refracted path, and the
     refracted directions agree: through the top and a side wall, near normal and near grazing."""
     from simscatter.render import tank as tk
-    mi, dr = mi_dr
+    mi, dr = jit.mi, jit.dr
     scene, integ, shapes, spec = quick_tank
     bw, bg = shapes["water"].bbox(), shapes["glass"].bbox()
     hi = [0.5 * (bw.max[a] - bw.min[a]) for a in range(3)]
@@ -175,26 +166,19 @@ def test_fresnel_chain_matches_mitsuba_dielectrics(quick_tank, mi_dr):
     assert checked >= 3
 
 
-def test_white_furnace(mi_dr):
+def test_white_furnace(jit):
     """Index-matched walls, a non-absorbing medium with the Mie phase matrix, a uniform
     unpolarized environment of radiance 1, nothing else: S0 = 1 and S1 = S2 = 0 everywhere."""
     from simscatter.config import load_scene as load_spec
-    from simscatter.materials import load_material
     from simscatter.medium import coefficients
-    from simscatter.render import phase, sensor, tank
-    from simscatter.render.scene import AIR_IOR, BACKDROP_ID, WATER_ID, scene_dict
+    from simscatter.render.scene import AIR_IOR
     from simscatter.render.stokes import render_stokes
-    from simscatter._paths import data_dir
-    mi, dr = mi_dr
-    spec = load_spec(data_dir("scenes") / "quick.toml").with_overrides({
+    from simscatter.simulate import rig
+    spec = load_spec("quick").with_overrides({
         "tank.glass_ior": AIR_IOR, "tank.water_ior": AIR_IOR, "lighting.radiance": 1.0,
         "lighting.ceiling_radiance": 0.0, "render.width_px": 24, "render.height_px": 20})
-    phase.register(), sensor.register(), tank.register()
-    d = scene_dict(spec, load_material(spec.object.material), coefficients(spec, 60.0), spp=64)
-    d.pop(BACKDROP_ID)
-    d[WATER_ID]["interior"]["sigma_t"] = {"type": "spectrum", "value": 8.0}
-    d[WATER_ID]["interior"]["albedo"] = {"type": "spectrum", "value": 1.0}
-    s = render_stokes(mi.load_dict(d), seed=3, spp=64)
+    scene = rig.furnace_scene(spec, coefficients(spec, 60.0), sigma_t_per_m=8.0, spp=64)
+    s = render_stokes(scene, seed=3, spp=64)
     assert s[..., 0].mean() == pytest.approx(1.0, rel=0.01)
     assert abs(s[..., 1].mean()) < 0.01 and abs(s[..., 2].mean()) < 0.01
 
@@ -210,7 +194,7 @@ def _render(spec, integrator, dose, seeds, spp):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("dose_ml", [0.0, 10.0, 30.0, 60.0])
-def test_unbiased_against_volpath(mi_dr, dose_ml):
+def test_unbiased_against_volpath(jit, dose_ml):
     """Default rig (vase, resin, ceiling panel and room light), 32x27 px: S0, S1, S2 means over the
     object, the backdrop and the frame within 3 standard errors of volpath's, and the per-pixel
     z-scores of S0 spread about 1 (the two estimators agree pixel by pixel, not only on average; the

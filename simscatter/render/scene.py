@@ -256,6 +256,14 @@ def absorbing_water(d: dict, wavelength_nm=None, sigma_t_per_m=None) -> None:
     interior["phase"] = {"type": "isotropic"}
 
 
+def scattering_water(d: dict, sigma_t_per_m: float) -> None:
+    """Make the scene dict's water scatter without absorbing: albedo 1, a spectrally flat sigma_t [1/m]
+    (its phase function kept)."""
+    interior = d[WATER_ID]["interior"]
+    interior["sigma_t"] = _spectrum(sigma_t_per_m)
+    interior["albedo"] = _spectrum(1.0)
+
+
 def point_light_dict(position_m, intensity_w_per_sr: float) -> dict:
     """An isotropic point light, spectrally flat radiant intensity [W/sr]."""
     return {"type": "point", "position": [float(v) for v in position_m],

@@ -73,6 +73,17 @@ def single_scatter_scene(spec, medium, backdrop_radiance, spp: int):
     return sc.load(d)
 
 
+def furnace_scene(spec, medium, sigma_t_per_m: float, spp: int):
+    """A white furnace: the object-free tank without its backdrop, water that scatters and never
+    absorbs (albedo 1, spectrally flat ``sigma_t_per_m``, the medium's phase function), the scene's
+    lights (give it only a uniform environment and index-matched walls: every pixel sees it)."""
+    from ..render import scene as sc
+    d = sc.object_free_dict(spec, medium, spp)
+    d.pop(sc.BACKDROP_ID)
+    sc.scattering_water(d, sigma_t_per_m)
+    return sc.load(d)
+
+
 def panel_scene(spec, medium, sigma_t_per_m, spp: int, radiance: float):
     """Object-free tank, lights off, water that only absorbs (albedo 0) with the given spectral sigma_t
     on the medium's grid, and a flat emitter of ``radiance`` just behind the back wall covering the view."""
