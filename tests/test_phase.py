@@ -7,6 +7,8 @@ import sys
 import numpy as np
 import pytest
 
+from simscatter.render.scene import register_plugins
+
 from simscatter import optics
 from simscatter.render import phase
 
@@ -60,7 +62,7 @@ def test_bad_tables_are_refused(bad, msg):
 def _mi(variant):
     import drjit as dr
     import mitsuba as mi
-    phase.register()
+    register_plugins()
     return dr, mi
 
 
@@ -322,7 +324,8 @@ import numpy as np, drjit as dr, mitsuba as mi
 mi.set_variant("scalar_spectral_polarized")
 from simscatter import optics
 from simscatter.render import phase
-phase.register()
+from simscatter.render.plugins import register
+register()
 mu = np.linspace(-1.0, 1.0, 2049)
 table = phase.PhaseTable.from_optics(optics.stock_optics("intralipid20", [550.0], np.degrees(np.arccos(mu[::-1]))))
 pf = mi.load_dict(phase.mie_props(table))

@@ -2,6 +2,8 @@
 import numpy as np
 import pytest
 
+from simscatter.render.scene import register_plugins
+
 from simscatter import camera, polar
 from simscatter.config import SpecError
 from simscatter.render import sensor
@@ -35,7 +37,7 @@ def _scene(integrator, film, extra=None, spp=256):
 
 def _ours(response, seed=1, spp=256):
     from simscatter.render.stokes import render_stokes
-    sensor.register()
+    register_plugins()
     film = {"type": "hdrfilm", "width": R, "height": R, "rfilter": {"type": "box"}, "pixel_format": "rgb"}
     return render_stokes(_scene(sensor.integrator_dict({"type": "path", "max_depth": 4}, *response), film, spp=spp), seed)
 
@@ -63,7 +65,7 @@ def test_response_weighted_stokes_match_polarizer_and_specfilm_renders(variant):
 def test_a_flat_spectrum_reads_one_with_any_response(variant):
     import mitsuba as mi
     from simscatter.render.stokes import render_stokes
-    sensor.register()
+    register_plugins()
     film = {"type": "hdrfilm", "width": 16, "height": 16, "rfilter": {"type": "box"}, "pixel_format": "rgb"}
     for response in (TRIANGLE, camera.load_response("cie1931_y")):
         scene = mi.load_dict({"type": "scene", "integrator": sensor.integrator_dict({"type": "path"}, *response),

@@ -4,6 +4,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from simscatter.render.scene import register_plugins
+
 from simscatter import camera, spectra
 from simscatter.render import sensor
 
@@ -52,7 +54,7 @@ def test_grey_card_s0_changes_as_the_spectra_predict(variant, name):
     integrator (CIE y): S0 = albedo x radiance x integral(y E) / integral(y)."""
     import mitsuba as mi
     from simscatter.render.stokes import render_stokes
-    sensor.register()
+    register_plugins()
     wl, y = camera.load_response("cie1931_y")
 
     def s0(spectrum):

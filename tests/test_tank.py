@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from simscatter.render.scene import register_plugins
+
 
 N_W, N_G, N_A = 1.3347, 1.525, 1.000277
 pytestmark = pytest.mark.requires_jit  # simscatter_tank is a JIT kernel; the scalar fallback renders with volpath
@@ -87,7 +89,7 @@ def test_russian_roulette_survival(jit):
     assert RR_CAP_DEPTH >= 64
     with pytest.raises(Exception, match="rr_cap_depth must be >= 0"):
         from simscatter.render import tank
-        tank.register()
+        register_plugins()
         mi.load_dict({"type": tank.PLUGIN, "rr_cap_depth": -1})
 
 

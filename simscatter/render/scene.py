@@ -198,13 +198,11 @@ def polarizer_sheet(z_m: float, theta_deg: float, half_size_m: float) -> dict:
 
 def register_plugins() -> None:
     """Set the variant up (idempotent) and register simscatter's Mitsuba plugins (phase functions,
-    integrators) with it."""
-    from . import single, variant
+    integrators) with it (:mod:`.plugins`)."""
+    from . import variant
+    from .plugins import register
     variant.setup()
-    phase.register()
-    sensor.register()
-    tank.register()
-    single.register()
+    register()
 
 
 def build_scene(spec: SceneSpec, material: MaterialSpec, medium: MediumCoefficients,
