@@ -383,8 +383,8 @@ def _sweep_bench(args) -> None:
           f"{samples * q_reused / 3600:.2f} h at the quick quality ({qw}x{qh}, {qspp} spp).\n")
 
 
-@exit_code_of_bad_input
-def main(argv=None) -> int:
+def parser() -> ArgumentParser:
+    """The benchmarks' options: one mode flag (none: the capture benchmark) and its settings."""
     ap = ArgumentParser(prog="python -m simscatter.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--height", type=int, default=214)
@@ -429,7 +429,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick-width", type=int, default=64)
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
-    args = ap.parse_args(argv)
+    return ap
+
+
+@exit_code_of_bad_input
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
     if args.seeds < 2:
         raise SpecError("--seeds must be at least 2 (the noise is the spread between seeds)")
     if args.sweep:
