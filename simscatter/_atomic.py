@@ -5,6 +5,7 @@ together (a sample, a report) are written into a :func:`staging_dir` and renamed
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import shutil
 import tempfile
@@ -54,3 +55,12 @@ def staging_dir(parent: str | Path, name: str):
         yield stage
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+def file_sha256(path: Path) -> str:
+    """sha256 of a file's contents, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -383,6 +383,12 @@ def _sweep_bench(args) -> None:
           f"{samples * q_reused / 3600:.2f} h at the quick quality ({qw}x{qh}, {qspp} spp).\n")
 
 
+def _import(module: str):
+    """A benchmark module of this package, imported when its mode runs (they import torch, render...)."""
+    import importlib
+    return importlib.import_module(f"{__package__}.{module}")
+
+
 def parser() -> ArgumentParser:
     """The benchmarks' options: one mode flag (none: the capture benchmark) and its settings."""
     ap = ArgumentParser(prog="python -m simscatter.bench", description=__doc__.splitlines()[0])
@@ -437,35 +443,17 @@ def main(argv=None) -> int:
     args = parser().parse_args(argv)
     if args.seeds < 2:
         raise SpecError("--seeds must be at least 2 (the noise is the spread between seeds)")
-    if args.sweep:
-        _sweep_bench(args)
-        return 0
-    if args.integrator:
-        _integrator_bench(args)
-        return 0
-    if args.series:
-        _series_bench(args)
-        return 0
     if args.quality_reference and not (args.record or args.out):
         raise SpecError("--quality-reference writes the shipped windows only with --record; else give --out DIR")
-    if args.quality_reference:
-        from .quality import render_references
-        render_references(args)
-        return 0
-    if args.quality:
-        from .quality import run
-        run(args)
-        return 0
-    if args.pretrain:
-        from .pretrain import run
-        run(args)
-        return 0
-    if args.learn:
-        if not args.out:
-            raise SpecError("--learn needs --out DIR (its data, weights and reports)")
-        from .learn import run
-        run(args)
-        return 0
+    if args.learn and not args.out:
+        raise SpecError("--learn needs --out DIR (its data, weights and reports)")
+    modes = {"sweep": lambda: _sweep_bench, "integrator": lambda: _integrator_bench, "series": lambda: _series_bench,
+             "quality_reference": lambda: _import("quality").render_references, "quality": lambda: _import("quality").run,
+             "pretrain": lambda: _import("pretrain").run, "learn": lambda: _import("learn").run}
+    for flag, fn in modes.items():   # the first mode asked for
+        if getattr(args, flag):
+            fn()(args)
+            return 0
     info = backend()
     spec = _default_scene().with_overrides(
         {"render.width_px": args.width, "render.height_px": args.height, "render.spp": args.spp})

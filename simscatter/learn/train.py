@@ -28,7 +28,6 @@ reads it. It holds no time or host: the same call writes the same bytes.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
 import math
 import platform
@@ -39,7 +38,7 @@ import numpy as np
 
 from . import TASKS, WEIGHTS_FORMAT, WEIGHTS_VERSION, require_torch
 from .. import __version__
-from .._atomic import atomic_write
+from .._atomic import atomic_write, file_sha256
 from ..config import SpecError
 from . import data as D
 
@@ -60,14 +59,6 @@ def _save(obj, path: Path) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
     atomic_write(path, buf.getvalue())
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def versions() -> dict:
@@ -144,7 +135,7 @@ def train(dataset_dir, task: str, out_path, *, epochs: int = 20, batch: int = 8,
                 "names": list(data.names), "batch": batch, "crop_px": crop, "crop_used_px": crop_used,
                 "lr": float(lr), "seed": seed, "width": width, "depth": depth, "norm": norm,
                 "init": None if init is None else str(Path(init).resolve()),
-                "init_sha256": None if init is None else _sha256(Path(init)), "features": list(feats)}
+                "init_sha256": None if init is None else file_sha256(Path(init)), "features": list(feats)}
 
     with _torch_settings(threads):
         torch.manual_seed(seed)

@@ -14,7 +14,8 @@ import numpy as np
 
 from .. import __version__
 from .plan import SPLITS, Plan
-from .state import Journal, file_sha256
+from .._atomic import file_sha256
+from .state import Journal
 from .._atomic import atomic_write
 from ..writers.naming import all_real
 

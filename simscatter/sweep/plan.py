@@ -221,7 +221,7 @@ def plan_inputs(scene_path: str, spec: SceneSpec, objects: list["ObjectEntry"]) 
     (built-in shapes, stocks and presets are code)."""
     from ..medium import curve_path
     from ..camera import RESPONSE_DIR, response_names
-    from .state import file_sha256
+    from .._atomic import file_sha256
     files = []
     read_scene_dict(scene_path, files=files)
     for o in objects:

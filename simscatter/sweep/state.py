@@ -13,22 +13,13 @@ the journal.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
 
-from .._atomic import atomic_write
+from .._atomic import atomic_write, file_sha256
 from .._outdir import STATE_DIR
 from ..config import SpecError
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def check_plan(out: Path, plan, finished: set[str]) -> bool:

@@ -11,7 +11,7 @@ from pathlib import Path
 from ..simulate import set_threads
 from ..writers import sidecar
 from .plan import Job
-from .state import file_sha256
+from .._atomic import file_sha256
 
 
 def digest_files(out: Path, paths) -> dict:
