@@ -356,3 +356,26 @@ print(json.dumps(res))
     assert res["train"] == 2 and _one_error_line(p.stderr) == f"simscatter: error: {INSTALL_HINT}"
     assert res["torch_loaded"] is False
     assert not (tmp_path / "no").exists() and not (tmp_path / "w.pt").exists()
+
+
+def test_a_frame_larger_than_the_training_crop_is_predicted_in_overlapping_windows(synthetic, tmp_path):
+    """The network sees windows of its training crop, as in training (GroupNorm normalises each input
+    by itself); a window-sized frame is one window; the windows cover every pixel, the last flush."""
+    from simscatter.learn.data import features
+    from simscatter.learn.infer import _starts
+    for size, n in ((93, 32), (64, 32), (1224, 256), (1024, 256), (40, 40)):
+        s = _starts(size, n)
+        assert s[0] == 0 and s[-1] == size - n and all(0 < b - a <= (3 * n) // 4 for a, b in zip(s, s[1:]))
+    d = tmp_path / "d.pt"
+    train(synthetic, "descatter", d, epochs=1, batch=6, crop=32, seed=1, log=lambda s: None, **TINY_NET)
+    p = load_weights(d)
+    assert p.window_px == 32
+    m = scipy.io.loadmat(synthetic / "MuS-Polar3D_Mat" / "Ball0_front_1.mat")
+    frame = np.tile(m["images"], (2, 2, 1))[:77, :93].astype(np.float32)
+    whole = p.predict(frame[:32, :32])   # one window: the network's own output, clipped
+    direct = np.clip(np.moveaxis(p._network(features(frame[:32, :32], "descatter")), 0, -1), 0, 1).astype(np.float32)
+    assert np.array_equal(whole, direct)
+    big = p.predict(frame)
+    # away from other windows' reach, the top-left corner pixel is the first window's alone
+    assert np.allclose(big[0, 0], whole[0, 0], atol=1e-6)
+    assert big.shape == (77, 93, 4) and np.isfinite(big).all() and not np.array_equal(big[:32, :32], whole)

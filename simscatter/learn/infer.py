@@ -13,9 +13,13 @@ architecture, and (with ``task``) weights of the other task.
 - ``normals``: (H, W, 3) float32 unit normals in the camera frame of ``I_Normal_gt`` (x right, y up,
   z towards the camera), 0 off ``mask`` when one is given.
 
-The whole frame goes through the network at once (it is fully convolutional; the normalisation
-layers use their stored statistics), in ``torch.inference_mode``: a 1224 x 1024 frame at the
-default width 24, depth 4 needs about 1 GB (docs/learning.md).
+A frame no larger than the training crop goes through the network at once; a larger one in
+overlapping windows of the training crop's size (stride 3/4 of it; as the MuS-Polar3D authors
+evaluate, sliding 256 x 256 windows over the frame), blended with a Hann weight. GroupNorm normalises
+each input by its own statistics, so a whole frame, mostly backdrop, is not what the network learned
+on: on four held-out objects at 10-60 ml (the learning benchmark's weights) whole frames gave
+34.8 deg mean normal error and 21.06 dB against 20.8 deg and 22.35 dB in windows (docs/experiments.md).
+In ``torch.inference_mode``.
 """
 from __future__ import annotations
 
@@ -84,25 +88,42 @@ class Predictor:
         self.task = info["task"]
         self.features = tuple(info["features"])
 
+    @property
+    def window_px(self) -> int:
+        """The side of the windows a larger frame is predicted in: the training crop's."""
+        t = self.info.get("training", {})
+        return int(t.get("crop_used_px") or t.get("crop_px") or 256)
+
     def predict(self, images: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """(H, W, 4) -> (H, W, 4) descattered images or (H, W, 3) unit normals (module docstring)."""
-        torch = require_torch()
         from .data import features
         img = np.asarray(images, np.float32)
         if img.ndim != 3 or img.shape[2] != 4:
             raise ValueError(f"images must be (H, W, 4) I0, I45, I90, I135, got {img.shape}")
         if not np.isfinite(img).all():
             raise ValueError("images contain non-finite values (NaN/Inf)")
-        x = torch.from_numpy(features(img, self.task))[None]
-        with torch.inference_mode():
-            y = self.model(x)[0]
-            if self.task == "normals":
-                norm = y.norm(dim=0, keepdim=True)
-                facing = torch.tensor([0.0, 0.0, 1.0]).view(3, 1, 1)  # a zero vector faces the camera
-                y = torch.where(norm > 1e-8, y / norm.clamp_min(1e-8), facing)
-            else:
-                y = y.clamp(0.0, 1.0)
-            out = y.permute(1, 2, 0).contiguous().numpy().astype(np.float32)
+        x = features(img, self.task)
+        n = self.window_px
+        h, w = img.shape[:2]
+        if h <= n and w <= n:
+            y = self._network(x)
+        else:   # overlapping windows, Hann-weighted (positive everywhere: every pixel is covered)
+            n_h, n_w = min(n, h), min(n, w)
+            hann = np.outer(np.hanning(n_h + 2)[1:-1], np.hanning(n_w + 2)[1:-1]).astype(np.float64)
+            y = np.zeros((x.shape[0] if self.task == "descatter" else 3, h, w))
+            weight = np.zeros((h, w))
+            for r in _starts(h, n_h):
+                for c in _starts(w, n_w):
+                    y[:, r:r + n_h, c:c + n_w] += hann * self._network(x[:, r:r + n_h, c:c + n_w])
+                    weight[r:r + n_h, c:c + n_w] += hann
+            y /= weight
+        if self.task == "normals":
+            norm = np.linalg.norm(y, axis=0, keepdims=True)
+            facing = np.array([0.0, 0.0, 1.0]).reshape(3, 1, 1)   # a zero vector faces the camera
+            y = np.where(norm > 1e-8, y / np.maximum(norm, 1e-8), facing)
+        else:
+            y = np.clip(y, 0.0, 1.0)
+        out = np.ascontiguousarray(np.moveaxis(y, 0, -1)).astype(np.float32)
         if self.task == "normals" and mask is not None:
             m = np.asarray(mask, bool)
             if m.shape != img.shape[:2]:
@@ -112,11 +133,25 @@ class Predictor:
             raise RuntimeError("the network produced non-finite values")
         return out
 
+    def _network(self, x: np.ndarray) -> np.ndarray:
+        """The network's raw output (C, h, w) float64 for input features (C_in, h, w)."""
+        torch = require_torch()
+        with torch.inference_mode():
+            return self.model(torch.from_numpy(np.ascontiguousarray(x))[None])[0].double().numpy()
+
     def method(self, images, meta=None) -> np.ndarray:
         """The signature of simscatter's descattering methods and normal predictors
         (``simscatter/descatter/methods.py``): normal predictors get ``meta["mask"]``."""
         mask = None if meta is None else meta.get("mask")
         return self.predict(images, mask if self.task == "normals" else None)
+
+
+def _starts(size: int, n: int) -> list[int]:
+    """Window offsets along a side of ``size`` px: stride 3/4 of ``n``, the last one flush with the end."""
+    out = list(range(0, size - n + 1, max(1, (3 * n) // 4)))
+    if out[-1] != size - n:
+        out.append(size - n)
+    return out
 
 
 def load_weights(path: str | Path, task: str | None = None) -> Predictor:
