@@ -171,11 +171,10 @@ def _integrator_bench(args) -> None:
     print()
 
 
-def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None, ghosts=()):
+def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
     """A pass over ``doses`` and each dose's own render, warm-up first, then in turns seed by seed.
     Returns (runs, mask): per label ("pass" and each dose) CPU and wall seconds per render and the
-    S0 images (seed, dose, h, w); ``rows``: a full-width strip of that many rows (full pixel pitch);
-    ``ghosts``: doses the pass renders besides ``doses`` and does not keep."""
+    S0 images (seed, dose, h, w); ``rows``: a full-width strip of that many rows (full pixel pitch)."""
     shot = Shot(spec, material, "front", doses[0])
     mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
     if rows:   # a crop of the frame: its own pixels (Mitsuba's film crop)
@@ -184,9 +183,8 @@ def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None, gho
         shot = Shot(spec, material, "front", doses[0])
         mask = mask[top: top + rows]
     # label -> (scene, S0 images (doses, h, w) of a seed): the pass, then each dose's own render
-    n = len(doses)
-    scenes = {"pass": (shot.series_scene(list(doses) + list(ghosts), spp=spp),
-                       lambda sc, seed: Shot.render_series(sc, seed, spp)[:n, ..., 0])}
+    scenes = {"pass": (shot.series_scene(doses, spp=spp),
+                       lambda sc, seed: Shot.render_series(sc, seed, spp)[..., 0])}
     for d in doses:
         scenes[d] = (Shot(spec, material, "front", d).scene(spp=spp),
                      lambda sc, seed: Shot.render(sc, seed, spp)[None, ..., 0])
@@ -233,9 +231,7 @@ def _series_bench(args) -> None:
     seeds = tuple(range(11, 11 + args.seeds))
     print(f"## Dose series in one pass ({info.variant}, {info.threads} threads)\n")
     print(f"Default rig, {spec.object.shape} ({material.name}), front view, camera noise off, {args.spp} spp, "
-          f"doses {', '.join(f'{d:g}' for d in doses)} ml"
-          + (f" (the pass also renders {', '.join(f'{d:g}' for d in args.series_ghosts)} ml, not kept)" if args.series_ghosts else "")
-          + f"; noise = relative per-pixel std of S0 over {len(seeds)} seeds; "
+          f"doses {', '.join(f'{d:g}' for d in doses)} ml; noise = relative per-pixel std of S0 over {len(seeds)} seeds; "
           "series efficiency = sum over doses of (CPU s x variance) of their own renders / (CPU s of the pass x "
           "the worst dose's variance in it); renders in turns, seed by seed, after a warm-up each\n")
     results = {}
@@ -244,7 +240,7 @@ def _series_bench(args) -> None:
         frames.append(("strip", {}, args.strip_rows))
     for label, ovr, rows in frames:
         sp = spec.with_overrides(ovr)
-        runs, mask = _series_runs(sp, material, doses, args.spp, seeds, rows, args.series_ghosts)
+        runs, mask = _series_runs(sp, material, doses, args.spp, seeds, rows)
         tab = _series_table(runs, mask, doses)
         results[label] = tab
         size = f"{sp.width_px}x{rows} strip (full pixel pitch)" if rows else f"{sp.width_px}x{sp.height_px}"
@@ -406,8 +402,6 @@ def parser() -> ArgumentParser:
                     help="a dose series (10-60 ml, or --doses) from one pass against a render per dose")
     ap.add_argument("--series-doses", type=lambda v: [float(x) for x in v.split(",")],
                     default=[10.0, 20.0, 30.0, 40.0, 50.0, 60.0], help="--series: the turbid doses [ml] of the pass")
-    ap.add_argument("--series-ghosts", type=lambda v: [float(x) for x in v.split(",") if x], default=[],
-                    help="--series: doses [ml] the pass also renders and does not keep (e.g. 5,70)")
     ap.add_argument("--strip-rows", type=int, default=0,
                     help="--series: also a full-width strip of this many rows at full pixel pitch (1224 px wide)")
     ap.add_argument("--integrator", action="store_true",
