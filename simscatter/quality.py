@@ -11,6 +11,9 @@ Figures per region (a boolean mask), every one of them from Stokes images (..., 
 S2[, S3]) before the sensor model:
 
 - ``s0_rel_rmse``: sqrt(mean (t - r)^2 - mean var(r)) / mean r, the per-pixel relative error of S0;
+- ``i<t>_rel_rmse``, ``i<t>_mean`` (t = 0, 45, 90, 135): the same for each ideal analyzer image I_t =
+  (S0 + S1 cos 2t + S2 sin 2t) / 2, S1 and S2 included, and the reference's mean of it: what one
+  image of the four holds, against that image's own camera noise;
 - ``dop_rmse``: the same for the degree of linear polarization (absolute, no unit);
 - ``aop_rmse_deg``: the same for the angle of linear polarization [deg], over the pixels whose
   reference DoP is at least ``AOP_MIN_DOP`` (elsewhere the angle is not defined by the light), when
@@ -68,6 +71,11 @@ def region_quality(test: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray, mask:
     s0, floor = _msd_minus_floor((t[:, 0] - r[:, 0]) ** 2, (a[:, 0] - b[:, 0]) ** 2 / 4)
     out["s0_rel_rmse"], out["s0_ref_floor"] = s0 / mean_r, floor / mean_r
     out["s0_bias"] = float(t[:, 0].mean()) / mean_r - 1.0
+    for k, angle in enumerate(polar.ANGLES_DEG):
+        it, ir, ia, ib = (polar.four_angles(x)[:, k] for x in (t, r, a, b))
+        mean_i = float(ir.mean())
+        e, _ = _msd_minus_floor((it - ir) ** 2, (ia - ib) ** 2 / 4)
+        out[f"i{angle}_rel_rmse"], out[f"i{angle}_mean"] = e / max(mean_i, 1e-30), mean_i
     dt, dr_, da, db = (polar.dolp(x) for x in (t, r, a, b))
     out["dop_rmse"], out["dop_ref_floor"] = _msd_minus_floor((dt - dr_) ** 2, (da - db) ** 2 / 4)
     out["dop_bias"] = float(dt.mean() - dr_.mean())

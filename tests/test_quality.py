@@ -114,3 +114,19 @@ def test_sensor_noise_at_mid_grey_is_the_shot_noise_of_the_default_camera(defaul
     r = quality.sensor_relative_noise(noise, 0.5)
     assert r == pytest.approx(1 / np.sqrt(0.5 * spec.camera.full_well_e), rel=0.01)
     assert quality.sensor_relative_noise(noise, 0.1) > r
+
+
+def test_each_analyzer_images_error_holds_the_linear_part_s0_leaves_out():
+    """Noise on S1 alone: S0's error is nil, I0's and I90's are sigma / 2 over their means, I45's and
+    I135's nil (they do not see S1); an exact reference (two equal halves) has no floor."""
+    from simscatter.quality import region_quality
+    rng = np.random.default_rng(3)
+    ref = np.zeros((60, 50, 4))
+    ref[..., 0], ref[..., 1], ref[..., 2] = 1.0, 0.2, -0.1
+    test = ref.copy()
+    test[..., 1] += rng.normal(0.0, 0.05, (60, 50))
+    q = region_quality(test, ref, ref, np.ones((60, 50), bool))
+    assert q["s0_rel_rmse"] == 0.0 and q["i45_rel_rmse"] < 1e-12 and q["i135_rel_rmse"] < 1e-12
+    for t, mean in ((0, 0.6), (90, 0.4)):
+        assert q[f"i{t}_mean"] == pytest.approx(mean)
+        assert q[f"i{t}_rel_rmse"] == pytest.approx(0.025 / mean, rel=0.05)

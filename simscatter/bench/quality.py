@@ -76,7 +76,11 @@ def _crop_renders(win, spp: int, seed: int, overrides: dict | None = None, full_
 
 
 def _figures(test, ref, di: int, gain: float, noise) -> dict:
-    """region_quality per region, with S0 errors over the sensor's noise at the region's value."""
+    """region_quality per region, with the errors over the camera's own noise at the region's value:
+    ``s0_x_sensor`` S0's relative error over one analyzer image's relative noise at S0 / 2 (the
+    figure the presets were first chosen on); ``img_x_sensor`` the worst of the four analyzer images'
+    relative errors (S1, S2 included) over each image's own relative noise; ``s0_x_s0_sensor`` S0's
+    over the noise of S0 as the dataset computes it, I0 + I90 (two independent images' noise)."""
     out = {}
     obj, bd = ref.regions()
     for name, m in (("object", obj), ("backdrop", bd)):
@@ -84,6 +88,11 @@ def _figures(test, ref, di: int, gain: float, noise) -> dict:
         s0 = float(0.5 * (ref.a[di] + ref.b[di])[m][:, 0].mean())
         q["sensor_rel_noise"] = sensor_relative_noise(noise, min(gain * s0 / 2.0, 1.0))
         q["s0_x_sensor"] = q["s0_rel_rmse"] / q["sensor_rel_noise"]
+        q["img_x_sensor"] = max(q[f"i{t}_rel_rmse"] / sensor_relative_noise(noise, min(gain * q[f"i{t}_mean"], 1.0))
+                                for t in (0, 45, 90, 135))
+        v0, v90 = (noise.expected(np.asarray(min(gain * q[f"i{t}_mean"], 1.0)))[1] for t in (0, 90))
+        s0_noise = float(np.sqrt(v0 + v90) / (gain * (q["i0_mean"] + q["i90_mean"])))
+        q["s0_x_s0_sensor"] = q["s0_rel_rmse"] / s0_noise
         out[name] = q
     return out
 
@@ -138,6 +147,9 @@ def _worst(per_window: dict) -> dict:
     out = {}
     for name, key, regions, absolute in (("s0_object_x_sensor", "s0_x_sensor", ("object",), False),
                                          ("s0_backdrop_x_sensor", "s0_x_sensor", ("backdrop",), False),
+                                         ("img_object_x_sensor", "img_x_sensor", ("object",), False),
+                                         ("img_backdrop_x_sensor", "img_x_sensor", ("backdrop",), False),
+                                         ("s0_object_x_s0_sensor", "s0_x_s0_sensor", ("object",), False),
                                          ("dop_rmse", "dop_rmse", ("object", "backdrop"), False),
                                          ("aop_bias_deg", "aop_bias_deg", ("object", "backdrop"), True),
                                          ("s0_bias", "s0_bias", ("object", "backdrop"), True)):
@@ -146,7 +158,9 @@ def _worst(per_window: dict) -> dict:
 
 
 def meets_dataset_bar(w: dict) -> bool:
-    return (w["s0_object_x_sensor"] <= BAR_S0_X_SENSOR and w["dop_rmse"] <= BAR_DOP
+    """Every analyzer image's error on the object within BAR_S0_X_SENSOR of its camera noise at every
+    dose (what one of the images a network reads holds), DoP error and AoP bias within theirs."""
+    return (w["img_object_x_sensor"] <= BAR_S0_X_SENSOR and w["dop_rmse"] <= BAR_DOP
             and w["aop_bias_deg"] <= BAR_AOP_BIAS_DEG)
 
 
@@ -261,11 +275,13 @@ def run(args, log=print) -> dict:
     log(f"Test renders: seeds {', '.join(map(str, TEST_SEEDS))} (each figure their mean), clean water alone and one pass over {', '.join(f'{d:g}' for d in PASS_DOSES_ML)} ml, "
         f"on a crop with a {MARGIN_X_PX}x{MARGIN_Y_PX} px margin; worst of the windows per dose; S0 error = per-pixel "
         "relative RMSE with the reference's own variance subtracted, x sensor = over one analyzer image's sensor noise "
-        "at the region's mean; DoP error = per-pixel RMSE; AoP over the pixels whose reference DoP >= 0.05 (- where "
+        "at the region's mean; image error = the worst of I0, I45, I90, I135 (S1, S2 included) over each image's own "
+        "sensor noise; x S0 noise = S0's error over the noise of I0 + I90; DoP error = per-pixel RMSE; AoP over the pixels whose reference DoP >= 0.05 (- where "
         "fewer than 100), its bias = the angle of the mean S1, S2 against the reference's\n")
-    log("| setting | dose ml | S0 error object (x sensor) | S0 error backdrop (x sensor) | DoP error obj / bd | "
-        "AoP RMSE obj / bd deg | S0 bias obj / bd | DoP bias obj / bd | AoP bias obj / bd deg | min per full-size capture |")
-    log("|---|---|---|---|---|---|---|---|---|---|")
+    log("| setting | dose ml | S0 error object (x sensor) | S0 error backdrop (x sensor) | image error obj / bd (x sensor) | "
+        "S0 obj x S0 noise | DoP error obj / bd | AoP RMSE obj / bd deg | S0 bias obj / bd | DoP bias obj / bd | "
+        "AoP bias obj / bd deg | min per full-size capture |")
+    log("|---|---|---|---|---|---|---|---|---|---|---|---|")
     summary = {}
     for label, (spp, den, preview) in settings.items():
         minutes = (None if preview else capture_minutes(costs, spp, den))
@@ -281,6 +297,8 @@ def run(args, log=print) -> dict:
             mcell = f"{minutes:.1f}" if minutes is not None else "see preview"
             log(f"| {label} | {key} | {worst('object', 's0_rel_rmse', '.3f')} ({worst('object', 's0_x_sensor', '.2f')}x) | "
                 f"{worst('backdrop', 's0_rel_rmse', '.3f')} ({worst('backdrop', 's0_x_sensor', '.2f')}x) | "
+                f"{worst('object', 'img_x_sensor', '.2f')}x / {worst('backdrop', 'img_x_sensor', '.2f')}x | "
+                f"{worst('object', 's0_x_s0_sensor', '.2f')}x | "
                 f"{worst('object', 'dop_rmse', '.4f')} / {worst('backdrop', 'dop_rmse', '.4f')} | "
                 f"{worst('object', 'aop_rmse_deg', '.1f')} / {worst('backdrop', 'aop_rmse_deg', '.1f')} | "
                 f"{worst('object', 's0_bias', '+.2f', True, 100)}% / {worst('backdrop', 's0_bias', '+.2f', True, 100)}% | "
@@ -294,12 +312,13 @@ def run(args, log=print) -> dict:
           if not s["preview"] and meets_dataset_bar(s["worst"])]
     if ok:
         m, lab = min(ok)
-        log(f"cheapest setting that meets the dataset bar (object S0 <= {BAR_S0_X_SENSOR:g}x sensor at every dose, DoP "
+        log(f"cheapest setting that meets the dataset bar (every analyzer image's error on the object <= "
+            f"{BAR_S0_X_SENSOR:g}x its sensor noise at every dose, DoP "
             f"error <= {BAR_DOP:g}, AoP bias <= {BAR_AOP_BIAS_DEG:g} deg): {lab}, {m:.1f} min per full-size capture, "
             f"full twin {summary[lab]['twin_hours']:.0f} h")
     else:
-        best = min((s["worst"]["s0_object_x_sensor"], lab) for lab, s in summary.items() if not s["preview"])
-        log(f"no setting meets the dataset bar; the closest on the object S0 is {best[1]} at {best[0]:.2f}x sensor")
+        best = min((s["worst"]["img_object_x_sensor"], lab) for lab, s in summary.items() if not s["preview"])
+        log(f"no setting meets the dataset bar; the closest on the object's images is {best[1]} at {best[0]:.2f}x sensor")
     log("")
     presets = {}
     for name in ("preview", "dataset", "reference"):
@@ -315,6 +334,9 @@ def run(args, log=print) -> dict:
         presets[name] = {"setting": label, "worst": s["worst"], "minutes_per_full_size_capture": minutes, "frame": frame,
                          "twin_hours": s["twin_hours"], "meets_dataset_bar": meets_dataset_bar(s["worst"])}
         log(preset_line(name, s["worst"], minutes, errors=True, frame=frame))
+        w = s["worst"]
+        log(f"quality {name} per image: worst analyzer image object {w['img_object_x_sensor']:.2f}x its sensor noise, "
+            f"backdrop {w['img_backdrop_x_sensor']:.2f}x; S0 object {w['s0_object_x_s0_sensor']:.2f}x the noise of I0 + I90")
     record = {"date": time.strftime("%Y-%m-%d"), "variant": info.variant, "threads": info.threads,
               "references": refs, "test_seeds": list(TEST_SEEDS), "pass_doses_ml": list(PASS_DOSES_ML),
               "margin_px": [MARGIN_X_PX, MARGIN_Y_PX], "costs": costs, "presets": presets,
