@@ -417,7 +417,8 @@ def parser() -> ArgumentParser:
                     help="--quality, --quality-reference: the reference windows (default: all)")
     ap.add_argument("--reference-spp", type=int, default=10000, help="--quality-reference: spp of each half")
     ap.add_argument("--quality-spps", type=lambda v: [int(x) for x in v.split(",")], default=None,
-                    help="--quality: the sample counts tried (default 4,16,64,256)")
+                    help="--quality: the sample counts tried (default 1,4,16,64,256), as the scene's sampler takes "
+                         "them (stratified rounds 8 to 9)")
     ap.add_argument("--quality-probe-spp", type=int, default=4,
                     help="--quality: spp of the full-size capture that the time per capture is scaled from")
     ap.add_argument("--record", action="store_true",

@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import reference as R
 from . import references
-from ..config import QUALITY_PRESETS
+from ..config import QUALITY_PRESETS, SpecError
 from ..quality import preset_line, region_quality, sensor_relative_noise
 
 #: the crop's margin around the window [px] at full pitch (context for the denoiser)
@@ -253,13 +253,15 @@ def run(args, log=print) -> dict:
     names = args.windows or R.available()
     missing = [n for n in names if n not in R.available()]
     if missing or not names:
-        raise SystemExit(f"bench --quality: no reference for {', '.join(missing) or 'any window'}; render them "
-                         "first: python -m simscatter.bench --quality-reference --record")
+        raise SpecError(f"bench --quality: no reference for {', '.join(missing) or 'any window'}; render them "
+                        "first: python -m simscatter.bench --quality-reference --record")
     windows = [R.window(n) for n in names]
     base = load_scene(data_dir("scenes") / f"{R.SCENE}.toml")
     noise = sensor_noise(base.with_overrides({"camera.noise": "sensor"}))
     gain = base.camera.exposure_gain
-    spps = args.quality_spps or SPPS
+    from ..render.scene import sampler_spp
+    # the counts the scene's sampler takes (stratified rounds 8 to 9, 12 to 16): what is rendered is named
+    spps = sorted({sampler_spp(base.render.sampler, s) for s in (args.quality_spps or SPPS)})
     settings = {f"{spp} spp, {den}": (spp, den, False) for spp in spps for den in DENOISERS}
     for name in ("preview", "dataset", "reference"):
         spp, den, preview = _preset_setting(name)
