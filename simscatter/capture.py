@@ -298,8 +298,8 @@ class _Series:
                       quality=quality_entry(spec), crop=sidecar.crop_entry(spec, crop_placement, shot.margin_px))
 
         def meta(name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
-            return sidecar.sample_sidecar(name=name, kk=kk, coeffs=coeffs, images=imgs,
-                                          lighting_spectrum=spectrum_effect(spec, coeffs), **common)
+            return sidecar.sample_sidecar(sidecar.SampleFacts(name=name, kk=kk, coeffs=coeffs, images=imgs,
+                                                              lighting_spectrum=spectrum_effect(spec, coeffs), **common))
 
         samples = []
         for coeffs, k, (images, raw), stokes in zip(self.mediums, self.ks, self.developed, self.stokes):

@@ -9,6 +9,7 @@ what the capture computed, and the later stages add theirs through :func:`add` (
 from __future__ import annotations
 
 import platform
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -95,37 +96,62 @@ def crop_entry(spec, placement: dict | None = None, margin_px=(0, 0, 0, 0)) -> d
             "denoiser_margin_px": list(margin_px), "placement": placement}
 
 
-def sample_sidecar(*, name: str, obj: str, shot, placed, kk: int, coeffs, seed: int, spp: int, variant: str,
-                   camera: dict, sensor: dict, mesh_sha256: str, texture: dict, mask_fraction: float,
-                   images: np.ndarray, lighting_spectrum: dict, versions: dict, denoise: dict,
-                   quality: dict | None = None, crop: dict | None = None) -> dict:
-    """One sample's sidecar. ``shot``: the :class:`simscatter.simulate.Shot` (spec, material, view);
-    ``placed``: its object in the tank; ``coeffs``: the medium of this sample (turbid or clean)."""
+@dataclass(frozen=True)
+class SampleFacts:
+    """Everything a sample's sidecar is built from (:func:`sample_sidecar`): what the capture made
+    and measured. ``shot``: the :class:`simscatter.simulate.Shot` (spec, material, view); ``placed``:
+    its object in the tank; ``coeffs``: the medium of this sample (turbid or clean)."""
+    name: str
+    obj: str
+    shot: object
+    placed: object
+    kk: int
+    coeffs: object
+    seed: int
+    spp: int
+    variant: str
+    camera: dict
+    sensor: dict
+    mesh_sha256: str
+    texture: dict
+    mask_fraction: float
+    images: np.ndarray
+    lighting_spectrum: dict
+    versions: dict
+    denoise: dict
+    quality: dict | None = None
+    crop: dict | None = None
+
+
+def sample_sidecar(facts: SampleFacts) -> dict:
+    """One sample's sidecar from its :class:`SampleFacts` (the later stages' keys: :func:`add`)."""
+    f = facts
+    shot, placed, obj = f.shot, f.placed, f.obj
     spec = shot.spec
     mesh = placed.mesh
     return {
-        "name": name, "object": obj, "view": shot.view, "dose_index": kk, "dose_ml": coeffs.dose_ml,
-        "seed": seed, "spp": spp, "variant": variant, "quality": quality, "denoise": denoise,
+        "name": f.name, "object": obj, "view": shot.view, "dose_index": f.kk, "dose_ml": f.coeffs.dose_ml,
+        "seed": f.seed, "spp": f.spp, "variant": f.variant, "quality": f.quality, "denoise": f.denoise,
         "scene": spec.to_dict(), "scene_file": Path(spec.source).name if spec.source else "",
         "material": shot.material.to_dict(),
-        "medium": coeffs.to_dict(),
-        "lighting_spectrum": lighting_spectrum,
-        "camera": camera,
-        "crop": crop,
-        "sensor": sensor,
+        "medium": f.coeffs.to_dict(),
+        "lighting_spectrum": f.lighting_spectrum,
+        "camera": f.camera,
+        "crop": f.crop,
+        "sensor": f.sensor,
         "object_pose": {"rotation": placed.rotation.tolist(), "yaw_deg": spec.object.yaw_deg,
                         "tilt_deg": spec.object.tilt_deg, "offset_m": list(spec.object.offset_m),
                         "rotation_about": "tank centre", "view_axis_angle_deg": list(VIEWS[shot.view])},
         "mesh": {"source": spec.object.shape, "vertices": int(len(mesh.vertices)),
-                 "faces": int(len(mesh.faces)), "normalised_sha256": mesh_sha256,
+                 "faces": int(len(mesh.faces)), "normalised_sha256": f.mesh_sha256,
                  "size_m": spec.object.size_m,
                  "albedo": placed.albedo, "procedural": procedural_entry(spec.object.shape)},
-        "texture": texture,
-        "mask_fraction": mask_fraction,
-        "saturated_fraction": float((images >= 1.0).any(axis=-1).mean()),
+        "texture": f.texture,
+        "mask_fraction": f.mask_fraction,
+        "saturated_fraction": float((f.images >= 1.0).any(axis=-1).mean()),
         "clean_reference": f"{obj}_{shot.view}_0",
         "conventions": CONVENTIONS,
-        "versions": versions,
+        "versions": f.versions,
     }
 
 
