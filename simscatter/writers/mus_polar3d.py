@@ -49,7 +49,7 @@ _MAT_HEADER = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: simscatter"
 #: a sample's .mat before compression [bytes per pixel]: float32 images, CleanWater, enhanced_images
 #: (4 channels each), P (5), Diffuse, Specular1, Specular2 (3 each), AoLP, AoLP_rad, DoLP, IrawD,
 #: IrawS, depth (1 each) = 32 x 4 bytes, I_Normal_gt (3 x uint8) and mask (1); compression gains
-#: little on noisy floats (a full-size sample, 1224x1024 px: 165 MB before, about 110 MB after)
+#: little on noisy floats (a full-size sample, 1224x1024 px: 165 MB before, about 100 MB after)
 MAT_BYTES_PER_PX = 32 * 4 + 3 + 1
 
 
@@ -68,15 +68,41 @@ def to_u8(x: np.ndarray) -> np.ndarray:
     return np.round(np.clip(x, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
+#: zlib level of the .mat's compressed variables. Measured on a full-size 16-spp sample (1224x1024,
+#: BENCHMARKS.md "Writing a sample"): level 1 gives 100.5 MB in 2.9 s of CPU, scipy's default 6 gives
+#: 98.7 MB in 7.4 s; noisy float32 mantissas do not compress, so a higher level buys 2% for 2.5x the time
+MAT_ZLIB_LEVEL = 1
+#: MATLAB v5 data type of a compressed element (MAT-File Format, MathWorks, 2023, Table 1-1)
+_MI_COMPRESSED = 15
+
+
 def mat_bytes(cap) -> bytes:
-    """The sample's .mat: :func:`simscatter.products.mat_arrays` as MATLAB v5, compressed, with a
-    fixed header text."""
-    arrays = mat_arrays(cap)
-    buf = io.BytesIO()
-    scipy.io.savemat(buf, arrays, do_compression=True, format="5")
-    data = bytearray(buf.getvalue())
-    data[:116] = _MAT_HEADER.ljust(116, b" ")  # replace the timestamped descriptive text
-    return bytes(data)
+    """The sample's .mat: :func:`simscatter.products.mat_arrays` as MATLAB v5 with a fixed header text."""
+    return mat_v5_bytes(mat_arrays(cap))
+
+
+def mat_v5_bytes(arrays: dict, level: int = MAT_ZLIB_LEVEL, threads: int = 2) -> bytes:
+    """``arrays`` as a MATLAB v5 file whose every variable is one zlib-compressed element
+    (miCOMPRESSED, level ``level``), as ``scipy.io.savemat(do_compression=True)`` writes them (at
+    level 6 the bytes are equal), the elements compressed on ``threads`` threads (zlib releases the
+    GIL). The header's descriptive text is fixed (no timestamp)."""
+    import struct
+    import zlib
+    from concurrent.futures import ThreadPoolExecutor
+
+    def element(name):  # one variable's miMATRIX element, uncompressed: savemat's bytes after the header
+        buf = io.BytesIO()
+        scipy.io.savemat(buf, {name: arrays[name]}, do_compression=False, format="5")
+        return buf.getbuffer()[128:]
+
+    names = list(arrays)
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        packed = list(pool.map(lambda n: zlib.compress(element(n), level), names))
+    header = io.BytesIO()
+    scipy.io.savemat(header, {}, format="5")
+    head = bytearray(header.getvalue()[:128])
+    head[:116] = _MAT_HEADER.ljust(116, b" ")  # replace the timestamped descriptive text
+    return bytes(head) + b"".join(struct.pack("<II", _MI_COMPRESSED, len(z)) + z for z in packed)
 
 
 def _jsonable(x):
