@@ -26,10 +26,11 @@ class SpecError(ValueError):
     """A scene or material file that cannot be used; the message names the key."""
 
 
-def spec_field(lo=None, hi=None, default=dataclasses.MISSING, choices=None, length=None, inf_ok=False):
+def spec_field(lo=None, hi=None, default=dataclasses.MISSING, choices=None, length=None, inf_ok=False, doc=None):
     """Field with validation metadata: numeric range [lo, hi], allowed choices (strings and
-    integers), list length, whether +inf is allowed."""
-    meta = {"lo": lo, "hi": hi, "choices": choices, "length": length, "inf_ok": inf_ok}
+    integers), list length, whether +inf is allowed, and ``doc``: the key's meaning, the last column
+    of its row in docs/scene-file.md (Markdown; ``make docs`` generates the tables from these)."""
+    meta = {"lo": lo, "hi": hi, "choices": choices, "length": length, "inf_ok": inf_ok, "doc": doc}
     if isinstance(default, list):
         return field(default_factory=lambda d=default: list(d), metadata=meta)
     return field(default=default, metadata=meta)
@@ -38,39 +39,54 @@ def spec_field(lo=None, hi=None, default=dataclasses.MISSING, choices=None, leng
 @dataclass(frozen=True)
 class TankSpec:
     """Glass tank filled with water. The water fills the inner box (no free surface is modelled)."""
-    inner_width_m: float = spec_field(0.05, 5.0)
-    inner_height_m: float = spec_field(0.05, 5.0)
-    inner_depth_m: float = spec_field(0.05, 5.0)
-    wall_thickness_m: float = spec_field(0.0005, 0.1)
-    glass_ior: float = spec_field(1.0, 2.5)
-    water_ior: float = spec_field(1.0, 2.0)
+    inner_width_m: float = spec_field(0.05, 5.0, doc="inner width of the water box (x)")
+    inner_height_m: float = spec_field(0.05, 5.0, doc="inner height (y)")
+    inner_depth_m: float = spec_field(0.05, 5.0, doc="inner depth (z, along the view)")
+    wall_thickness_m: float = spec_field(0.0005, 0.1, doc="glass wall thickness")
+    glass_ior: float = spec_field(1.0, 2.5, doc="glass refractive index (550 nm)")
+    water_ior: float = spec_field(
+        1.0, 2.0,
+        doc="water refractive index (550 nm); the relative index of the normal priors is material.ior / water_ior")
 
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    shape: str = spec_field()  # built-in shape name or path to a mesh file (relative paths: to the scene file)
-    material: str = spec_field()
-    size_m: float = spec_field(0.005, 2.0)  # largest bounding-box extent after normalisation
-    offset_m: list = spec_field(-2.0, 2.0, default=[0.0, 0.0, 0.0], length=3)  # from the tank centre
+    shape: str = spec_field(
+        doc="built-in shape (`sphere`, `vase`, `torus`, `capsule`, `blob`) or a mesh file trimesh reads (relative: "
+            "to the scene file)")
+    material: str = spec_field(doc="preset in `materials/` or a material TOML file")
+    size_m: float = spec_field(0.005, 2.0, doc="largest bounding-box extent after normalisation")
+    offset_m: list = spec_field(
+        -2.0, 2.0, default=[0.0, 0.0, 0.0], length=3,
+        doc="offset from the tank centre (x, y, z)")
     # the object's pose on its stand before the view turns it: tilted about its x axis, then turned
     # about its vertical (y) axis (shapes.object_rotation)
-    yaw_deg: float = spec_field(-360.0, 360.0, default=0.0)
-    tilt_deg: float = spec_field(-90.0, 90.0, default=0.0)
-    # "mesh": the mesh's vertex colours or texture are its diffuse albedo when it has them;
-    # "material": always the material's uniform diffuse_albedo
-    albedo: str = spec_field(choices=("mesh", "material"), default="mesh")
+    yaw_deg: float = spec_field(
+        -360.0, 360.0, default=0.0,
+        doc="pose on the stand before the view turns it: turn about the vertical (y) axis")
+    tilt_deg: float = spec_field(
+        -90.0, 90.0, default=0.0,
+        doc="pose: tilt about the object's x axis (applied before the yaw)")
+    albedo: str = spec_field(
+        choices=("mesh", "material"), default="mesh",
+        doc="`mesh`: the mesh's vertex colours or texture are the diffuse albedo (as luminance); `material`: the "
+            "material's uniform albedo")
     # procedural solid albedo texture added to that albedo, at one of the paper's three texture
     # richness levels (mean LBP; simscatter/texture.py), and the seed of its pattern (an object's
     # property: keep it across the views and doses of one object)
-    texture: str = spec_field(choices=("none", "dull", "balanced", "rich"), default="none")
-    texture_seed: int = spec_field(0, 2**31 - 1, default=0)
+    texture: str = spec_field(
+        choices=("none", "dull", "balanced", "rich"), default="none",
+        doc="procedural solid albedo texture at one of the paper's LBP levels (`simscatter/texture.py`)")
+    texture_seed: int = spec_field(
+        0, 2**31 - 1, default=0,
+        doc="the texture pattern's seed (the object's: keep it across views)")
 
 
 @dataclass(frozen=True)
 class BackdropSpec:
-    gap_m: float = spec_field(0.0, 5.0)  # from the outer face of the back wall
-    reflectance: float = spec_field(0.0, 1.0)
-    roughness: float = spec_field(0.01, 1.0)  # GGX alpha of the backdrop's specular layer
+    gap_m: float = spec_field(0.0, 5.0, doc="from the back wall's outer face to the backdrop sheet")
+    reflectance: float = spec_field(0.0, 1.0, doc="diffuse reflectance of the sheet")
+    roughness: float = spec_field(0.01, 1.0, doc="GGX alpha of its specular layer")
 
 
 @dataclass(frozen=True)
@@ -79,40 +95,56 @@ class LightingSpec:
     plus, when ``ceiling_radiance`` > 0, a square diffuse ceiling panel facing down, centred above the
     tank. Directional light from above is what polarizes the veiling light (Schechner & Karpel 2005):
     under uniform light the single-scattering polarization of all directions nearly cancels."""
-    radiance: float = spec_field(0.0, 1e6)
-    ceiling_radiance: float = spec_field(0.0, 1e6, default=0.0)
-    ceiling_height_m: float = spec_field(0.0, 50.0, default=0.6)   # panel above the tank centre
-    ceiling_size_m: float = spec_field(0.01, 50.0, default=1.0)    # side of the square panel
+    radiance: float = spec_field(0.0, 1e6, doc="uniform environment radiance (relative units, at 560 nm)")
+    ceiling_radiance: float = spec_field(
+        0.0, 1e6, default=0.0,
+        doc="diffuse ceiling panel facing down above the tank; 0 = off")
+    ceiling_height_m: float = spec_field(
+        0.0, 50.0, default=0.6,
+        doc="panel height above the tank centre (must be above the tank's top face)")
+    ceiling_size_m: float = spec_field(0.01, 50.0, default=1.0, doc="side of the square panel")
     # spectral power of both sources: "flat", or a CIE illuminant (colour-science), scaled to 1 at
     # 560 nm so that the radiances above are those at 560 nm (simscatter/spectra.py)
-    spectrum: str = spec_field(choices=ILLUMINANTS, default="flat")
+    spectrum: str = spec_field(
+        choices=ILLUMINANTS, default="flat",
+        doc="spectral power of both sources: `flat` or a CIE illuminant from colour-science, scaled to 1 at 560 nm")
 
 
 @dataclass(frozen=True)
 class CameraSpec:
-    sensor_width_px: int = spec_field(2, 20000)
-    sensor_height_px: int = spec_field(2, 20000)
-    pixel_pitch_um: float = spec_field(0.5, 50.0)
-    focal_length_mm: float = spec_field(1.0, 1000.0)
-    standoff_m: float = spec_field(0.0, 20.0)  # entrance pupil to the outer face of the front wall
-    exposure_gain: float = spec_field(0.0, 1e6)  # image value per unit Stokes S0 radiance (exposure = "fixed")
-    # "auto": the gain that puts the clean capture's 99.5th percentile at 0.8 (as an operator would)
-    exposure: str = spec_field(choices=("fixed", "auto"), default="fixed")
-    # micro-polarizer extinction ratios at 0/45/90/135 deg, >= 1; inf = ideal polarizers
-    extinction_ratio: list = spec_field(1.0, math.inf, default=[math.inf] * 4, length=4, inf_ok=True)
-    # "off": render the four images directly; "bmp8"/"png12": render at sensor resolution, sample
-    # each pixel through its polarizer of the 2x2 pattern, write the raw mosaic, split it
-    mosaic: str = spec_field(choices=("off", "bmp8", "png12"), default="off")
-    noise: str = spec_field(choices=("off", "sensor"), default="off")  # shot, read, dark noise; full well; ADC
-    full_well_e: float = spec_field(1.0, 1e7, default=10500.0)
-    read_noise_e: float = spec_field(0.0, 1e4, default=3.0)
-    dark_current_e_per_s: float = spec_field(0.0, 1e6, default=2.0)
-    exposure_s: float = spec_field(1e-6, 1e3, default=0.02)
-    bit_depth: int = spec_field(choices=(8, 10, 12, 16), default=12)
+    sensor_width_px: int = spec_field(2, 20000, doc="sensor width (the four angle images are half of it)")
+    sensor_height_px: int = spec_field(2, 20000, doc="sensor height")
+    pixel_pitch_um: float = spec_field(0.5, 50.0, doc="sensor pixel pitch")
+    focal_length_mm: float = spec_field(1.0, 1000.0, doc="lens focal length")
+    standoff_m: float = spec_field(0.0, 20.0, doc="entrance pupil to the front wall's outer face")
+    exposure_gain: float = spec_field(
+        0.0, 1e6,
+        doc='image value per unit Stokes S0 radiance (`exposure = "fixed"`)')
+    exposure: str = spec_field(
+        choices=("fixed", "auto"), default="fixed",
+        doc="`fixed`, or `auto`: the gain that puts the clean capture's 99.5th percentile at 0.8, kept for the "
+            "doses")
+    extinction_ratio: list = spec_field(
+        1.0, math.inf, default=[math.inf] * 4, length=4, inf_ok=True,
+        doc="micro-polarizer extinction ratio at 0/45/90/135 deg; `inf` = ideal")
+    mosaic: str = spec_field(
+        choices=("off", "bmp8", "png12"), default="off",
+        doc="`off`: render the four images directly; `bmp8`/`png12`: render at sensor size, sample each pixel "
+            "through its polarizer, write the raw mosaic, split it")
+    noise: str = spec_field(
+        choices=("off", "sensor"), default="off",
+        doc="`sensor`: shot, read and dark noise, full well, quantization (seeded from (seed, k))")
+    full_well_e: float = spec_field(1.0, 1e7, default=10500.0, doc="full-well capacity [e-]")
+    read_noise_e: float = spec_field(0.0, 1e4, default=3.0, doc="read noise [e-]")
+    dark_current_e_per_s: float = spec_field(0.0, 1e6, default=2.0, doc="dark current [e-/s]")
+    exposure_s: float = spec_field(1e-6, 1e3, default=0.02, doc="exposure time")
+    bit_depth: int = spec_field(choices=(8, 10, 12, 16), default=12, doc="ADC bit depth")
     # the sensor's spectral response that weights the spectral Stokes render into grayscale: a
     # built-in name ("cie1931_y": CIE 1931 y-bar from colour-science; or simscatter/render/data/
     # response_<name>.csv) or a CSV file wavelength_nm,response
-    spectral_response: str = spec_field(default="cie1931_y")
+    spectral_response: str = spec_field(
+        default="cie1931_y",
+        doc="grayscale weighting: `cie1931_y` or a CSV `wavelength_nm,response` (relative: to the scene file)")
 
     @property
     def sensor_width_mm(self) -> float:
@@ -141,28 +173,44 @@ DEFAULT_QUALITY = "dataset"
 
 @dataclass(frozen=True)
 class RenderSpec:
-    seed: int = spec_field(0, 2**31 - 1)
-    max_depth: int = spec_field(-1, 100000)  # -1 = unlimited (Russian roulette ends paths)
-    sampler: str = spec_field(choices=("stratified", "independent", "ldsampler", "multijitter"))
-    spp: int = spec_field(1, 1 << 20, default=64)   # samples per pixel (the preset's when left out)
-    # the quality preset (QUALITY_PRESETS): it fills spp, denoise and the denoiser's options (and the
-    # preview's size) where the scene leaves them out; keys the scene sets win over it
-    quality: str = spec_field(choices=tuple(QUALITY_PRESETS), default=DEFAULT_QUALITY)
+    seed: int = spec_field(0, 2**31 - 1, doc="render seed (`--seed`)")
+    max_depth: int = spec_field(-1, 100000, doc="path depth cap; -1 = unlimited (Russian roulette ends paths)")
+    sampler: str = spec_field(
+        choices=("stratified", "independent", "ldsampler", "multijitter"),
+        doc="Mitsuba sampler of the pixel, lens and wavelength dimensions")
+    spp: int = spec_field(
+        1, 1 << 20, default=64,
+        doc='samples per pixel (64 only under `quality = "custom"`; a preset sets its own)')
+    quality: str = spec_field(
+        choices=tuple(QUALITY_PRESETS), default=DEFAULT_QUALITY,
+        doc="the quality preset ([quality.md](quality.md)): it fills `spp`, `denoise` and its options (the "
+            "preview: its size) where the scene leaves them out; keys the scene sets win")
     # "tank": simscatter_tank (render/tank.py: spectral MIS, next-event estimation through the
     # walls); "volpath": Mitsuba's volpath, the reference it is tested against
-    integrator: str = spec_field(choices=("tank", "volpath"), default="tank")
+    integrator: str = spec_field(
+        choices=("tank", "volpath"), default="tank",
+        doc="`tank`: simscatter_tank; `volpath`: Mitsuba's volpath (the reference)")
     # "oidn": Intel Open Image Denoise before the sensor model (simscatter/denoise.py; biased: its
     # measured errors go into the sidecar); "off": the renders as they are
-    denoise: str = spec_field(choices=("off", "oidn"), default="off")
-    # the analyzer images it denoises: "three" (0/60/120 deg in one colour call) or "four" (the
-    # camera's 0/45/90/135, one call each); OIDN's quality mode
-    denoise_images: str = spec_field(choices=("four", "three"), default="four")
-    denoise_quality: str = spec_field(choices=("high", "balanced", "fast"), default="high")
-    width_px: int = spec_field(0, 20000, default=0)  # 0 = sensor_width_px / 2 (one micro-polarizer channel)
-    height_px: int = spec_field(0, 20000, default=0)
+    denoise: str = spec_field(
+        choices=("off", "oidn"), default="off",
+        doc="`oidn`: Intel Open Image Denoise before the sensor model (biased; the measured errors in the sidecar)")
+    denoise_images: str = spec_field(
+        choices=("four", "three"), default="four",
+        doc="the analyzer images denoised: 0/60/120 deg as one colour image, or the camera's four, one call each")
+    denoise_quality: str = spec_field(
+        choices=("high", "balanced", "fast"), default="high",
+        doc="OIDN's quality mode")
+    # 0: one micro-polarizer channel of the sensor, at every other pixel
+    width_px: int = spec_field(0, 20000, default=0, doc="image width; 0 = sensor_width_px / 2")
+    height_px: int = spec_field(0, 20000, default=0, doc="image height; 0 = sensor_height_px / 2")
     # a window of that frame, rendered alone at the frame's pixel pitch: [x, y, width, height] in frame
     # pixels (x right, y down from the top-left corner); [0, 0, 0, 0] = the whole frame
-    crop_px: list = spec_field(0, 20000, default=[0, 0, 0, 0], length=4)
+    crop_px: list = spec_field(
+        0, 20000, default=[0, 0, 0, 0], length=4,
+        doc="a window of that frame rendered alone at its pixel pitch: [x, y, width, height] in frame pixels from "
+            "the top-left (whole numbers, inside the frame); [0, 0, 0, 0] = the whole frame. `--crop` places one "
+            "around the object")
 
 
 @dataclass(frozen=True)
@@ -170,16 +218,28 @@ class MediumSpec:
     """Water plus an emulsion stock (optics in :mod:`simscatter.optics`). ``turbidity_curve`` is
     "model" (use ``concentration_scale``) or a CSV of measured ``dose_ml,ntu`` pairs (relative to the
     scene file) from which the stock's concentration scale is fitted by least squares."""
-    stock: str = spec_field()  # built-in stock name or a stock TOML file (relative to the scene file)
-    dose_levels_ml: list = spec_field(0.0, 1e5)
-    concentration_scale: float = spec_field(1e-6, 1e3)
-    turbidity_curve: str = spec_field(default="model")
-    water_volume_ml: float = spec_field(0.0, 1e9, default=0.0)  # 0 = the tank's inner volume
-    wavelength_step_nm: float = spec_field(1.0, 50.0, default=10.0)  # spectral grid of the medium, 360-830 nm
+    stock: str = spec_field(
+        doc="built-in stock (`intralipid10/20/30`, `whole_milk`, `lowfat_milk`) or a stock TOML file (relative: to "
+            "the scene file)")
+    dose_levels_ml: list = spec_field(
+        0.0, 1e5,
+        doc="the doses of a series, starting at 0 and increasing; k = the index")
+    concentration_scale: float = spec_field(1e-6, 1e3, doc="the stock's strength relative to its published fit")
+    turbidity_curve: str = spec_field(
+        default="model",
+        doc="`model`, or a CSV of measured `dose_ml,ntu` to fit concentration_scale from (relative: to the scene "
+            "file)")
+    water_volume_ml: float = spec_field(
+        0.0, 1e9, default=0.0,
+        doc="water the doses dilute into; 0 = the tank's inner volume")
+    wavelength_step_nm: float = spec_field(1.0, 50.0, default=10.0, doc="spectral grid of the medium, 360-830 nm")
     # "mie": the emulsion's full Mie scattering matrix (polarizes); "hg": Henyey-Greenstein with the
     # Mie g at 550 nm, Mitsuba's built-in, which never polarizes (an explicitly unpolarized control)
-    phase: str = spec_field(choices=("mie", "hg"), default="mie")
-    phase_mu_nodes: int = spec_field(65, 65537, default=DEFAULT_MU_NODES)  # regular cos(theta) grid of the Mie table
+    phase: str = spec_field(
+        choices=("mie", "hg"), default="mie",
+        doc="`mie`: the emulsion's full Mie scattering matrix (polarizes); `hg`: Henyey-Greenstein, unpolarized "
+            "control")
+    phase_mu_nodes: int = spec_field(65, 65537, default=DEFAULT_MU_NODES, doc="cos(theta) nodes of the Mie table")
 
 
 @dataclass(frozen=True)

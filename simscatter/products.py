@@ -47,3 +47,36 @@ def mat_arrays(cap) -> dict[str, np.ndarray]:
         if v.dtype.kind == "f" and not np.isfinite(v).all():
             raise ValueError(f"{cap.name}: non-finite values in '{k}'; refusing to write")
     return arrays
+
+
+#: the keys :func:`mat_arrays` writes, one row per line of the table in docs/output-formats.md
+#: (keys, space-separated; shape and dtype; definition, Markdown); the separated images' row is
+#: :data:`simscatter.separation.MAT_TABLE`. ``make docs`` writes the table from these and refuses a
+#: key written and not here, or here and not written (simscatter/_docs.py)
+MAT_TABLE = (
+    ("images", "H x W x 4 float32",
+     "the four polarizer images: gain x I_t through the micro-polarizers, sensor noise and quantization "
+     "(`camera`), clipped to [0, 1]"),
+    ("CleanWater", "H x W x 4 float32", "the same view in clean water (the sample's k = 0), same seed and gain"),
+    ("I_Normal_gt", "H x W x 3 uint8",
+     "ground-truth normal, camera frame, round((n + 1) / 2 x 255), 0 off the mask"),
+    ("mask", "H x W logical",
+     "the object's pixels (read back as 0/1, which the authors' crop rule `mask.sum() / 65536 > 0.5` needs)"),
+    ("P", "H x W x 5 float32", "mean brightness S0/2, cos 2AoP, sin 2AoP, DoP, unpolarized part (1 - DoP) S0/2"),
+    ("AoLP", "H x W float32",
+     "angle of linear polarization / pi, in [0, 1) (the authors' `loss_aolp` multiplies it by pi)"),
+    ("AoLP_rad", "H x W float32", "the same in radians, [0, pi), counter-clockwise from image right"),
+    ("DoLP", "H x W float32", "degree of linear polarization, [0, 1]"),
+    ("IrawD", "H x W float32",
+     "unpolarized part of the mean brightness M = (I0 + I45 + I90 + I135) / 4: (1 - DoLP) M = P[..., 4] (= I_min)"),
+    ("IrawS", "H x W float32", "polarized part: DoLP M (= (I_max - I_min) / 2); IrawD + IrawS = P[..., 0]"),
+    ("Diffuse", "H x W x 3 float32",
+     "unit normal (camera frame) from the diffuse DoP model (Atkinson & Hancock 2006, Eq. 3), n = material ior / "
+     "water ior, azimuth = AoP"),
+    ("Specular1 Specular2", "H x W x 3 float32",
+     "the two normals of the specular DoP model (Eq. 4), zenith below / above Brewster's angle, azimuth = AoP + 90 "
+     "deg"),
+    ("enhanced_images", "H x W x 4 float32",
+     "the loader needs it: the raw images, or a method's output after `evaluate --enhance M`"),
+    ("depth", "H x W float32", "camera-frame z distance to the surface [m], 0 off the mask"),
+)

@@ -29,6 +29,14 @@ from .simulate import Shot, absorber
 from .writers import sidecar
 
 KEYS = ("I_diffuse_render", "I_specular_render")
+#: the row of :data:`KEYS` in the .mat's table of docs/output-formats.md (the other rows:
+#: :data:`simscatter.products.MAT_TABLE`)
+MAT_TABLE = (
+    ("I_diffuse_render I_specular_render", "H x W x 4 float32",
+     "with `--separate`: the object's diffuse / specular reflection alone, separated by the renderer (three more "
+     "renders: specular layer off, diffuse base off, absorber; each minus the absorber's), through the sample's "
+     "gain, no noise, clipped to [0, 1] (`simscatter/separation.py`)"),
+)
 
 CONVENTIONS = {
     "I_diffuse_render": "(with --separate) the object's diffuse reflection alone as the camera sees it through the "

@@ -155,6 +155,52 @@ def sample_sidecar(facts: SampleFacts) -> dict:
     }
 
 
+#: every sidecar key and what it holds, one row per line of the table in docs/output-formats.md
+#: (keys, space-separated; what, Markdown): the keys of :func:`sample_sidecar`, then
+#: :data:`LATER_KEYS`. ``make docs`` writes the table from it and refuses a key the sidecar has and
+#: this lacks, or the reverse (simscatter/_docs.py)
+KEY_TABLE = (
+    ("name object view dose_index dose_ml", "the sample (k = `dose_index`)"),
+    ("seed spp variant", "render seed, samples per pixel, the Mitsuba variant"),
+    ("quality",
+     "the quality preset (`preset`), the keys the scene set over it (`overridden`) and the preset's errors "
+     "measured against the converged references (`measured`; null when overridden or `custom`; "
+     "[quality.md](quality.md))"),
+    ("denoise",
+     '`{"method": "off"}`, or the denoiser, its options and the biases measured at this setting (`bias_measured`, '
+     "`bias_setting`)"),
+    ("scene scene_file", "the whole validated scene (bases merged) and the scene file's name"),
+    ("material", "the material as used"),
+    ("medium",
+     "the spectral coefficients of this sample's water (sigma_s, sigma_a, g per wavelength, NTU, volume fraction)"),
+    ("lighting_spectrum",
+     "the illuminant's grey-card ratio against flat light and the response-weighted extinction with and without it"),
+    ("camera", "the camera geometry of the whole frame (pinhole, field of view, standoff, intrinsics)"),
+    ("crop",
+     "null for a whole frame; for a crop (`--crop`, `render.crop_px`): the window in frame pixels (`x_px`, `y_px` "
+     "from the top-left, `width_px`, `height_px`), the frame's size, the window's principal point, the denoiser's "
+     "context rendered around it and cut (`denoiser_margin_px`: left, top, right, bottom) and how it was placed "
+     "(`placement`: seed, object fraction by the traced mask, the rule)"),
+    ("sensor", "exposure, `gain_per_radiance`, extinction ratios, mosaic, render size, noise and its seed"),
+    ("object_pose", "rotation, yaw, tilt, offset, the view's axis and angle"),
+    ("mesh",
+     "source, vertex and face counts, sha256 of the normalised mesh, size, albedo source; `procedural`: a "
+     "procedural object's generator, seed and drawn parameters (null otherwise)"),
+    ("texture", "the level asked for, its seed, the measured LBP statistic and its class"),
+    ("mask_fraction saturated_fraction",
+     "shares of the image (the frame, or the crop) on the object and clipped at 1"),
+    ("clean_reference", "the name of the k = 0 sample"),
+    ("conventions", "the frames and encodings below, and `mat_keys`"),
+    ("versions", "simscatter, Mitsuba, Dr.Jit, numpy, scipy, trimesh, Python"),
+    ("sweep", "(sweep, pretrain) the seed derivation, correlated sampling, the drawn parameters (`sampled`)"),
+    ("series_pass", "(a dose rendered in one pass with others) the pass's doses, k and seed"),
+    ("separation",
+     "(with `--separate`) the two keys' definitions, and `rendered_as`: the seed, spp and denoiser its renders "
+     "went through (the sample's own)"),
+    ("truth", "(`sweep --truth`) the truth file and `rendered_as`, as for `separation`"),
+)
+
+
 def texture_entry(spec, lbp: float | None) -> dict:
     """The sidecar's ``texture``: the level asked for, its pattern's seed and the measured statistic."""
     from .. import texture
