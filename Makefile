@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench bench-learn gpu-check clean
+.PHONY: install demo test test-fast bench bench-learn gpu-check docs clean
 
 install: $(STAMP)
 
@@ -45,6 +45,11 @@ bench-learn: $(STAMP)
 # a GPU; 17-27 min on 2 shared CPU cores (`python -m simscatter.bench.gpu_check --quick`: ~1 min)
 gpu-check: $(STAMP)
 	$(BIN)/python -m simscatter.bench.gpu_check
+
+# The key tables in docs/ (scene keys, .mat keys, sidecar) regenerated from the code that defines them
+# (simscatter/_docs.py); refuses a key the code writes without its row, or a row without its key
+docs: $(STAMP)
+	$(BIN)/python -m simscatter._docs
 
 clean:
 	rm -rf $(VENV) demo-out build *.egg-info

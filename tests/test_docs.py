@@ -1,21 +1,20 @@
 """The documentation against the code: every simscatter command and flag the README and
 docs/commands.md show exists (their `--help` is run), every make target they name exists, every
-page they link exists, and the keys docs/ states (the .mat keys, the sidecar, EXR channels, the truth
-maps, every scene key with its range and default) are the code's."""
+page they link exists, and the keys docs/ states are the code's: the key tables (the .mat keys, the
+sidecar, every scene key with its range and default) are what ``make docs`` generates from the code
+(simscatter/_docs.py), the EXR channels and truth maps are named in their sections."""
 from __future__ import annotations
 
 import ast
 import dataclasses
 import io
-import math
 import re
 import shlex
+import shutil
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import scipy.io
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
@@ -44,18 +43,6 @@ def simscatter_calls(path: Path) -> list[tuple[str, list[str]]]:
         if argv and Path(argv[0]).name == "simscatter" and len(argv) > 1:
             calls.append((argv[1], [a.split("=")[0] for a in argv[2:] if a.startswith("--")]))
     return calls
-
-
-def table_rows(path: Path, header: str) -> list[list[str]]:
-    """The rows of the Markdown table whose header row starts with ``header`` (cells stripped)."""
-    lines = path.read_text().splitlines()
-    start = next(i for i, l in enumerate(lines) if l.startswith(header))
-    rows = []
-    for line in lines[start + 2:]:
-        if not line.startswith("|"):
-            break
-        rows.append([c.strip() for c in line.strip().strip("|").split("|")])
-    return rows
 
 
 def ticked(cell: str) -> list[str]:
@@ -95,8 +82,8 @@ def test_flags_named_in_the_readmes_text_exist(cli):
 
 def test_every_command_has_a_line_in_the_readme_table():
     from simscatter.cli import main
-    rows = table_rows(README, "| command |")
-    assert sorted(ticked(r[0])[0].split()[1] for r in rows) == sorted(main.commands)
+    rows = re.findall(r"^\| `simscatter ([a-z0-9]+)` \|", README.read_text(), re.M)
+    assert sorted(rows) == sorted(main.commands)
 
 
 def test_make_targets_named_exist():
@@ -118,43 +105,90 @@ def test_the_readme_links_every_docs_page():
     assert {p.resolve() for p in DOCS} <= linked
 
 
-# ---------------------------------------------------------------------------------- formats
+# ---------------------------------------------------------------------------------- generated tables
 
 OUTPUT = ROOT / "docs" / "output-formats.md"
 
 
-def _fake_capture(h=6, w=8):
-    rng = np.random.default_rng(0)
-    n = np.zeros((h, w, 3))
-    n[..., 2] = 1.0
-    gt = SimpleNamespace(normal_cam=n, mask=np.ones((h, w), bool), depth_m=np.full((h, w), 0.3))
-    return SimpleNamespace(name="Doc_front_1", images=rng.uniform(0.1, 0.9, (h, w, 4)).astype(np.float32),
-                           clean_images=rng.uniform(0.1, 0.9, (h, w, 4)).astype(np.float32), ground_truth=gt,
-                           metadata={"material": {"ior": 1.52}, "scene": {"tank": {"water_ior": 1.3347}}},
-                           separation=None)
+def test_the_key_tables_are_what_make_docs_generates():
+    """The .mat keys and the sidecar (docs/output-formats.md) and every scene key (docs/scene-file.md)
+    are the tables simscatter/_docs.py generates from the code; generating them checks each table's
+    keys against what the code writes (the tests below break that check on purpose)."""
+    from simscatter import _docs
+    pages = _docs.generate()
+    assert sorted(pages) == sorted(ROOT / p for p in _docs.PAGES)
+    for path, text in pages.items():
+        assert path.read_text() == text, f"{path.relative_to(ROOT)} differs from the code's tables: run `make docs`"
 
 
-def test_mat_keys_table_is_what_the_writer_writes():
-    from simscatter.separation import KEYS
-    from simscatter.writers.mus_polar3d import mat_bytes
-    written = {k for k in scipy.io.loadmat(io.BytesIO(mat_bytes(_fake_capture()))) if not k.startswith("__")}
-    documented = {k for r in table_rows(OUTPUT, "| key | shape, dtype |") for k in ticked(r[0])}
-    assert documented == written | set(KEYS)
+def test_a_scene_key_without_a_doc_is_refused(monkeypatch):
+    from simscatter import _docs, config
+
+    @dataclasses.dataclass(frozen=True)
+    class TankWithANewKey(config.TankSpec):
+        new_key_m: float = config.spec_field(0.0, 1.0, default=0.0)
+
+    monkeypatch.setitem(config._SECTIONS, "tank", TankWithANewKey)
+    with pytest.raises(_docs.DocsMismatch, match=r"scene keys without a doc .*TankWithANewKey\): tank\.new_key_m$"):
+        _docs.generate()
 
 
-def test_sidecar_table_is_the_sidecars_keys():
+def test_a_key_written_and_not_documented_is_refused(monkeypatch):
+    from simscatter import _docs, products
+    from simscatter.writers import mus_polar3d, sidecar
+    monkeypatch.setattr(mus_polar3d, "mat_arrays", lambda cap: {**products.mat_arrays(cap), "NewKey": np.zeros(2)})
+    with pytest.raises(_docs.DocsMismatch, match=r"^\.mat keys without a row in .*MAT_TABLE.*: NewKey$"):
+        _docs.generate()
+    monkeypatch.undo()
+    monkeypatch.setattr(sidecar, "KEY_TABLE", tuple(r for r in sidecar.KEY_TABLE if r[0] not in ("mesh", "truth")))
+    with pytest.raises(_docs.DocsMismatch, match=r"^sidecar keys without a row in .*KEY_TABLE: mesh, truth$"):
+        _docs.generate()
+
+
+def test_a_key_documented_and_not_written_is_refused(monkeypatch):
+    from simscatter import _docs, products
     from simscatter.writers import sidecar
-    fn = next(n for n in ast.walk(ast.parse(Path(sidecar.__file__).read_text()))
-              if isinstance(n, ast.FunctionDef) and n.name == "sample_sidecar")
-    ret = next(n for n in ast.walk(fn) if isinstance(n, ast.Return))
-    built = {k.value for k in ret.value.keys}
-    documented = {k for r in table_rows(OUTPUT, "| key | what |") for k in ticked(r[0])}
-    assert documented == built | set(sidecar.LATER_KEYS)   # the later stages' keys (sidecar.add)
+    monkeypatch.setattr(sidecar, "KEY_TABLE", sidecar.KEY_TABLE + (("gone", "a key the sidecar does not have"),))
+    with pytest.raises(_docs.DocsMismatch, match=r"^sidecar keys documented in .* the code does not write: gone$"):
+        _docs.generate()
+    monkeypatch.setattr(products, "MAT_TABLE", products.MAT_TABLE + (("depth", "H x W float32", "twice"),))
+    with pytest.raises(_docs.DocsMismatch, match=r"\.mat keys documented twice in .*: depth$"):
+        _docs.mat_table()
+
+
+def test_make_docs_rewrites_only_the_generated_regions(tmp_path):
+    """A hand-edited table is put back and the prose around it kept; a marker without its pair, a
+    region naming no table, a table without a region or in two are refused."""
+    from simscatter import _docs
+    for rel in _docs.PAGES:
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(ROOT / rel, tmp_path / rel)
+    scene = tmp_path / "docs" / "scene-file.md"
+    good = scene.read_text()
+    assert "| `spp` | [1, 1048576] | 64 |" in good
+    scene.write_text(good.replace("| `spp` | [1, 1048576] | 64 |", "| `spp` | [1, 1048576] | 32 |")
+                     .replace("# The scene file", "# The scene file, edited"))
+    assert _docs.main(tmp_path) == 0
+    assert scene.read_text() == good.replace("# The scene file", "# The scene file, edited")
+    scene.write_text(good.replace("<!-- generated: scene-keys [render] -->\n", ""))
+    with pytest.raises(_docs.DocsMismatch, match="without its"):
+        _docs.generate(tmp_path)
+    scene.write_text(good.replace("scene-keys [render]", "scene-keys [rendering]"))
+    with pytest.raises(_docs.DocsMismatch, match=r"no table named 'scene-keys \[rendering\]'"):
+        _docs.generate(tmp_path)
+    region = re.search(r"<!-- generated: scene-keys \[render\] -->\n.*?<!-- end generated -->\n", good, re.S)[0]
+    scene.write_text(good.replace(region, ""))
+    with pytest.raises(_docs.DocsMismatch, match=r"tables with no region in .*: scene-keys \[render\]"):
+        _docs.generate(tmp_path)
+    scene.write_text(good + "\n" + region)
+    with pytest.raises(_docs.DocsMismatch, match=r"tables in more than one region: scene-keys \[render\]"):
+        _docs.generate(tmp_path)
 
 
 def test_exr_and_truth_keys_are_the_writers():
+    from simscatter._docs import probe_capture
     from simscatter.writers import exr, truth
-    cap = _fake_capture()
+    cap = probe_capture()
     text = OUTPUT.read_text()
     exr_part = text[text.index("## EXR files"):text.index("## The truth maps")]
     truth_part = text[text.index("## The truth maps"):text.index("## Conventions")]
@@ -169,46 +203,7 @@ def test_exr_and_truth_keys_are_the_writers():
     assert stored <= set(ticked(truth_part)) and truth.TRUTH_DIR in truth_part
 
 
-# ---------------------------------------------------------------------------------- scene keys
-
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return "inf" if math.isinf(v) else f"{v:g}"
-    if isinstance(v, list):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return f'"{v}"' if isinstance(v, str) else str(v)
-
-
-def _range(meta) -> str:
-    if meta.get("choices"):
-        return ", ".join(f"`{c}`" for c in meta["choices"])
-    if meta.get("lo") is None and meta.get("hi") is None:
-        return ""
-    return f"[{_fmt(meta['lo'])}, {_fmt(meta['hi'])}]" + (f", {meta['length']} entries" if meta.get("length") else "")
-
-
-def test_scene_file_tables_are_the_configs_keys_ranges_and_defaults():
-    from simscatter import config
-    page = ROOT / "docs" / "scene-file.md"
-    text = page.read_text()
-    for sec, cls in config._SECTIONS.items():
-        part = text[text.index(f"### `[{sec}]`"):]
-        lines = part.splitlines()
-        i = next(k for k, l in enumerate(lines) if l.startswith("| key |"))
-        rows = []
-        for line in lines[i + 2:]:
-            if not line.startswith("|"):
-                break
-            rows.append([c.strip() for c in line.strip().strip("|").split("|")])
-        documented = {ticked(r[0])[0]: r for r in rows}
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        assert set(documented) == set(fields), f"[{sec}]"
-        for name, f in fields.items():
-            d = f.default if f.default is not dataclasses.MISSING else \
-                f.default_factory() if f.default_factory is not dataclasses.MISSING else None
-            assert documented[name][1] == _range(f.metadata), f"{sec}.{name} range"
-            assert documented[name][2] == ("required" if d is None else _fmt(d)), f"{sec}.{name} default"
-
+# ---------------------------------------------------------------------------------- scene file
 
 def test_the_base_rule_the_scene_page_states_holds(tmp_path):
     """docs/scene-file.md: a base is merged table by table; relative paths resolve against the named file."""
