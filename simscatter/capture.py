@@ -13,6 +13,7 @@ import hashlib
 import re
 import time
 from dataclasses import dataclass, field
+from typing import Iterator
 
 import numpy as np
 
@@ -201,14 +202,17 @@ def capture_series(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
     their sidecars say so (``series_pass``). ``crop_placement``: how the spec's crop
     (``render.crop_px``) was placed (the sidecar's ``crop``)."""
     st = _Series(spec, material, view, doses_ml, ks, seed, spp, label, with_clean, clean, progress)
-    st.build()              # the shot, the doses' media, the names
-    st.render_clean()       # clean water, first: a live Mie phase function would slow it
-    st.render_doses()       # every dose from one set of paths
-    st.trace()              # the ground truth (or the clean capture's)
-    st.denoise()            # render.denoise, before the camera
-    st.expose()             # the gain: fixed, or the clean frame's (auto)
-    st.develop()            # the camera model, noise seeded per dose
-    return st.captures(crop_placement)   # the sidecars and the captures
+    samples = list(st.run(crop_placement))
+    return samples, st.clean_capture
+
+
+def series_samples(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml, *, ks, seed: int,
+                   label: str | None, clean: Capture, progress=None,
+                   crop_placement: dict | None = None) -> Iterator[Capture]:
+    """:func:`capture_series` with the clean capture given, its samples yielded one by one as each
+    is finished (denoised, exposed, developed): a caller writes one while the next is made. The
+    bytes are those of :func:`capture_series`."""
+    yield from _Series(spec, material, view, doses_ml, ks, seed, None, label, True, clean, progress).run(crop_placement)
 
 
 class _Series:
@@ -227,6 +231,7 @@ class _Series:
         self.note = progress.note if progress is not None else _no_note
         self.t = dict.fromkeys(("scene_build", "clean_render", "stokes_render", "ground_truth"), 0.0)
         self.clean_stokes = None
+        self.clean_capture = None
 
     def build(self) -> None:
         spec, view, clean = self.spec, self.view, self.clean
@@ -267,51 +272,66 @@ class _Series:
         del self.scene
         self.texture = measure_texture(self.shot, self.gt)
 
-    def denoise(self) -> None:
-        if self.spec.render.denoise == "off":
-            return
-        self.note(f"denoising ({self.spec.render.denoise})")
-        with _timed(self.t, "denoise"):
-            self.stokes = np.stack([self.shot.denoise(s) for s in self.stokes])
-            if self.clean_stokes is not None:
-                self.clean_stokes = self.shot.denoise(self.clean_stokes)
+    def run(self, crop_placement) -> Iterator[Capture]:
+        """The stages in order; the samples are yielded as :meth:`finish` makes them."""
+        self.build()            # the shot, the doses' media, the names
+        self.render_clean()     # clean water, first: a live Mie phase function would slow it
+        self.render_doses()     # every dose from one set of paths
+        self.trace()            # the ground truth (or the clean capture's)
+        for i in range(len(self.doses)):
+            yield self.finish(i, crop_placement)   # denoise, gain (first dose), camera, sidecar
 
-    def expose(self) -> None:
-        self.gain = exposure_gain(self.spec, self.stokes[0], self.clean_stokes, self.clean,
+    def denoised(self, stokes: np.ndarray) -> np.ndarray:
+        """A render through ``render.denoise`` (before the camera)."""
+        if self.spec.render.denoise == "off":
+            return stokes
+        with _timed(self.t, "denoise"):
+            return self.shot.denoise(stokes)
+
+    def expose(self, stokes0: np.ndarray) -> None:
+        """The gain from the first dose: fixed, or the clean frame's (auto); the clean capture with it."""
+        if self.clean_stokes is not None:
+            self.clean_stokes = self.denoised(self.clean_stokes)
+        self.gain = exposure_gain(self.spec, stokes0, self.clean_stokes, self.clean,
                                   frame_clean=lambda: frame_clean_stokes(self.shot, self.seed, self.spp))
 
-    def develop(self) -> None:
-        spec, gain, seed, ks = self.spec, self.gain, self.seed, self.ks
-        images, raw, self.clean_images, self.clean_raw = develop_images(spec, self.stokes[0], self.clean_stokes, gain,
-                                                                        seed, ks[0], self.clean)
-        self.developed = [(images, raw)] + [develop(spec, st, gain, [seed, k, 1]) for st, k in zip(self.stokes[1:], ks[1:])]
-
-    def captures(self, crop_placement) -> tuple[list[Capture], Capture | None]:
-        spec, shot, info, view = self.spec, self.shot, self.info, self.view
-        placed, gt = shot.placed, self.gt
-        sensor = sensor_entry(spec, self.gain, self.render_spec.image_size_px,
-                              camera.MOSAIC_ANGLES_DEG if self.developed[0][1] is not None else None)
-        common = dict(obj=self.obj, shot=shot, placed=placed, seed=self.seed, spp=self.eff_spp, variant=info.variant,
-                      camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
-                      texture=self.texture, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(info),
-                      denoise=denoise_entry(spec.render, self.eff_spp, (spec.width_px, spec.height_px)),
-                      quality=quality_entry(spec), crop=sidecar.crop_entry(spec, crop_placement, shot.margin_px))
-
-        def meta(name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
-            return sidecar.sample_sidecar(sidecar.SampleFacts(name=name, kk=kk, coeffs=coeffs, images=imgs,
-                                                              lighting_spectrum=spectrum_effect(spec, coeffs), **common))
-
-        samples = []
-        for coeffs, k, (images, raw), stokes in zip(self.mediums, self.ks, self.developed, self.stokes):
-            name = f"{self.obj}_{view}_{k}"
-            m = meta(name, coeffs, k, images)
-            if self.multi:
-                sidecar.add(m, "series_pass", {"doses_ml": self.doses, "k": self.ks, "seed": self.seed, "note": SERIES_NOTE})
-            samples.append(Capture(name, images, self.clean_images, gt, m, self.t, raw, stokes.astype(np.float32)))
-        clean = None
-        if self.clean_stokes is not None:
+    def finish(self, i: int, crop_placement) -> Capture:
+        """Dose ``i``'s sample: its render denoised, developed by the camera model (noise seeded per
+        dose), with its sidecar; the first also fixes the gain and makes the clean capture."""
+        spec, view, k = self.spec, self.view, self.ks[i]
+        if i == 0:
+            self.note(f"denoising ({spec.render.denoise})" if spec.render.denoise != "off" else "developing")
+        stokes = self.denoised(self.stokes[i])
+        if i == 0:
+            self.expose(stokes)
+            images, raw, self.clean_images, self.clean_raw = develop_images(spec, stokes, self.clean_stokes, self.gain,
+                                                                            self.seed, k, self.clean)
+            self.common = self.sidecar_common(crop_placement, raw is not None)
+        else:
+            images, raw = develop(spec, stokes, self.gain, [self.seed, k, 1])
+        name = f"{self.obj}_{view}_{k}"
+        m = self.meta(name, self.mediums[i], k, images)
+        if self.multi:
+            sidecar.add(m, "series_pass", {"doses_ml": self.doses, "k": self.ks, "seed": self.seed, "note": SERIES_NOTE})
+        if i == 0 and self.clean_stokes is not None:
             name0 = f"{self.obj}_{view}_0"
-            clean = Capture(name0, self.clean_images, self.clean_images, gt,
-                            meta(name0, shot.clean_medium, 0, self.clean_images), self.t, self.clean_raw,
-                            self.clean_stokes.astype(np.float32))
-        return samples, clean
+            self.clean_capture = Capture(name0, self.clean_images, self.clean_images, self.gt,
+                                         self.meta(name0, self.shot.clean_medium, 0, self.clean_images), self.t,
+                                         self.clean_raw, self.clean_stokes.astype(np.float32))
+        return Capture(name, images, self.clean_images, self.gt, m, self.t, raw, stokes.astype(np.float32))
+
+    def sidecar_common(self, crop_placement, mosaic: bool) -> dict:
+        """What every sample's sidecar of this pass shares (:class:`sidecar.SampleFacts`)."""
+        spec, shot, placed, gt = self.spec, self.shot, self.shot.placed, self.gt
+        sensor = sensor_entry(spec, self.gain, self.render_spec.image_size_px,
+                              camera.MOSAIC_ANGLES_DEG if mosaic else None)
+        return dict(obj=self.obj, shot=shot, placed=placed, seed=self.seed, spp=self.eff_spp, variant=self.info.variant,
+                    camera=shot.camera.to_dict(), sensor=sensor, mesh_sha256=mesh_sha256(placed.mesh),
+                    texture=self.texture, mask_fraction=float(gt.mask.mean()), versions=sidecar.versions(self.info),
+                    denoise=denoise_entry(spec.render, self.eff_spp, (spec.width_px, spec.height_px)),
+                    quality=quality_entry(spec), crop=sidecar.crop_entry(spec, crop_placement, shot.margin_px))
+
+    def meta(self, name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
+        return sidecar.sample_sidecar(sidecar.SampleFacts(name=name, kk=kk, coeffs=coeffs, images=imgs,
+                                                          lighting_spectrum=spectrum_effect(self.spec, coeffs),
+                                                          **self.common))

@@ -4,19 +4,20 @@
 
 1. the crop's window, when the object-view renders a window of its frame (:mod:`simscatter.simulate.crop`);
 2. the clean (k = 0) capture: every dose reuses its images (``CleanWater``), ground truth and gain;
-3. the turbid doses, in the passes that render them from one set of paths (:func:`capture.passes`);
+3. the turbid doses, in the passes that render them from one set of paths (:func:`capture.passes`),
+   each sample yielded as soon as it is denoised and developed (:func:`capture.series_samples`);
 4. per sample, the renderer-separated diffuse / specular images (``separate``) and the oracle's
    truth maps (``truth``, turbid samples), both rendered as the sample was (seed, spp, denoiser).
 
 Writing is the caller's: ``render`` writes all samples at once (a turbid sample never lands without
-its clean reference), a sweep job writes each as it comes and records it.
+its clean reference), a sweep job writes each on a thread while the next is made, and records it.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Iterator
 
-from .capture import Capture, capture, capture_series, object_name, passes
+from .capture import Capture, capture, object_name, passes, series_samples
 
 
 @dataclass(frozen=True)
@@ -75,16 +76,16 @@ def render_object_view(spec, material, view: str, *, label: str | None, clean_se
         members = [by_dose[x] for x in group]
         if all(d.k in skip for d in members):
             continue
-        try:
-            caps, _ = capture_series(spec, material, view, group, ks=[d.k for d in members], seed=members[0].seed,
-                                     label=label, clean=ref, progress=progress, crop_placement=placement)
-        except Exception as exc:  # noqa: BLE001 - the pass's samples fail, the other passes go on
-            for d in members:
+        todo = list(members)
+        try:   # each sample as it is finished: the caller writes it while the next is made
+            for cap in series_samples(spec, material, view, group, ks=[d.k for d in members], seed=members[0].seed,
+                                      label=label, clean=ref, progress=progress, crop_placement=placement):
+                d = todo.pop(0)
+                if d.k not in skip:
+                    yield _derived(Rendered(d.k, cap), spec, material, view, separate, truth, progress)
+        except Exception as exc:  # noqa: BLE001 - the pass's remaining samples fail, the other passes go on
+            for d in todo:
                 yield Rendered(d.k, error=exc)
-            continue
-        for d, cap in zip(members, caps):
-            if d.k not in skip:
-                yield _derived(Rendered(d.k, cap), spec, material, view, separate, truth, progress)
 
 
 def _derived(item: Rendered, spec, material, view, separate: bool, truth: bool, progress) -> Rendered:

@@ -229,6 +229,28 @@ def test_kill_9_and_resume_gives_the_same_tree(reference, tmp_path, run_sweep, s
     assert not [p for p in out.rglob(".staging-*")]
 
 
+@pytest.mark.slow
+def test_kill_9_while_a_sample_is_being_written_and_resume_gives_the_same_tree(reference, tmp_path, run_sweep,
+                                                                              sweep_cmd):
+    """Samples are written on a thread while the next renders: killed while a staging folder is
+    open (a write in flight), the rerun redoes what did not land and ends with the same bytes."""
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "simscatter.cli"] + sweep_cmd + ["--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0, seen = time.time(), None
+    while time.time() - t0 < 120 and proc.poll() is None and seen is None:
+        if out.is_dir():
+            seen = next((e.name for e in os.scandir(out) if e.name.startswith(".staging-")), None)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert seen, "no write was caught in flight: the test proves nothing"
+    assert not (out / "manifest.csv").exists()
+    r = run_sweep(out)
+    assert r.exit_code == 0, r.output
+    assert tree(out) == tree(reference)
+    assert not [p for p in out.rglob(".staging-*")]
+
+
 def test_second_run_on_the_same_folder_is_refused(tmp_path, variant, run_sweep):
     out = tmp_path / "locked"
     (out / ".simscatter").mkdir(parents=True)

@@ -1,11 +1,13 @@
 """Run one job (object, view) on whatever process holds it: clean capture and ground truth once,
-then every dose, each sample written atomically (``write_sample``) before its record is returned."""
+then every dose, each sample written atomically (``write_sample``) on a writer thread while the next
+renders, its record returned once its files are in place."""
 from __future__ import annotations
 
 import dataclasses
 import json
 import os
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from ..simulate import set_threads
@@ -33,6 +35,12 @@ def _error(exc: BaseException) -> str:
     return msg[:500]
 
 
+def _done(record: dict) -> Future:
+    fut = Future()
+    fut.set_result(record)
+    return fut
+
+
 def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_sample=None) -> list[dict]:
     """Render ``job``'s samples not in ``skip`` into ``out_dir``; returns one record per sample
     (``on_sample(record)`` is called as each lands). Errors are records, never exceptions: a broken
@@ -58,42 +66,57 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
         return records
     t0 = time.perf_counter()
     done = set()
-    try:
-        set_threads(threads)
-        spec = job.spec()
-        mat = load_material(job.material)
-        if job.material_params:
-            mat = dataclasses.replace(mat, **dict(job.material_params))
-        extra = json.loads(job.extra)
-        clean_s = job.samples[0]
-        view = render_object_view(spec, mat, job.view, label=job.object, clean_seed=clean_s.seed,
-                                  doses=[Dose(s.k, s.dose_ml, s.seed) for s in job.samples[1:]],
-                                  doses_per_pass=job.doses_per_pass, crop=job.crop, separate=job.separate,
-                                  truth=job.truth, skip={s.k for s in job.samples if s.name in skip})
-        for item in view:   # seconds: since the previous sample (a pass's render lands on its first)
-            s = by_k[item.k]
-            done.add(s.name)
-            if item.error is not None:
-                emit(_record(s, "failed", time.perf_counter() - t0, error=_error(item.error)))
-                t0 = time.perf_counter()
-                continue
-            try:
-                cap = item.capture
-                if cap.name != s.name:
-                    raise RuntimeError(f"capture named the sample {cap.name}, the plan says {s.name}")
-                sidecar.add(cap.metadata, "sweep", dict(extra, seed=s.seed))
-                if not all(np.isfinite(a).all() for a in (cap.images, cap.clean_images)):
-                    raise ValueError("non-finite image values")
-                written = write_sample(out, cap, exr=job.exr)
-                if item.truth is not None:
-                    written.append(write_truth(out, s.name, item.truth))
-                emit(_record(s, "ok", time.perf_counter() - t0, digest_files(out, written)))
-            except Exception as exc:
-                emit(_record(s, "failed", time.perf_counter() - t0, error=_error(exc)))
-            t0 = time.perf_counter()
-    except Exception as exc:  # the whole job fails: no window, no clean reference, no ground truth
-        err = _error(exc)
-        for s in job.samples:
-            if s.name not in skip and s.name not in done:
-                emit(_record(s, "failed", time.perf_counter() - t0, error=err))
+    pending = []   # futures of records, in render order
+
+    def write(s, item, since: float) -> dict:
+        try:
+            cap = item.capture
+            if cap.name != s.name:
+                raise RuntimeError(f"capture named the sample {cap.name}, the plan says {s.name}")
+            sidecar.add(cap.metadata, "sweep", dict(extra, seed=s.seed))
+            if not all(np.isfinite(a).all() for a in (cap.images, cap.clean_images)):
+                raise ValueError("non-finite image values")
+            written = write_sample(out, cap, exr=job.exr)
+            if item.truth is not None:
+                written.append(write_truth(out, s.name, item.truth))
+            return _record(s, "ok", time.perf_counter() - since, digest_files(out, written))
+        except Exception as exc:
+            return _record(s, "failed", time.perf_counter() - since, error=_error(exc))
+
+    # Each sample is written on a thread while the next one renders (the renderer's and the
+    # denoiser's threads leave a core idle in the writer's zlib, PNG and hashing work); a record is
+    # emitted (journaled) only once its files are in place, in render order, one write in flight.
+    with ThreadPoolExecutor(1, thread_name_prefix="simscatter-write") as writer:
+        try:
+            set_threads(threads)
+            spec = job.spec()
+            mat = load_material(job.material)
+            if job.material_params:
+                mat = dataclasses.replace(mat, **dict(job.material_params))
+            extra = json.loads(job.extra)
+            clean_s = job.samples[0]
+            view = render_object_view(spec, mat, job.view, label=job.object, clean_seed=clean_s.seed,
+                                      doses=[Dose(s.k, s.dose_ml, s.seed) for s in job.samples[1:]],
+                                      doses_per_pass=job.doses_per_pass, crop=job.crop, separate=job.separate,
+                                      truth=job.truth, skip={s.k for s in job.samples if s.name in skip})
+            for item in view:   # seconds: from the previous sample's being ready to this one's files landing
+                s = by_k[item.k]
+                done.add(s.name)
+                since, t0 = t0, time.perf_counter()
+                if item.error is not None:
+                    pending.append(_done(_record(s, "failed", t0 - since, error=_error(item.error))))
+                else:
+                    pending.append(writer.submit(write, s, item, since))
+                while len(pending) > 1 or (pending and pending[0].done()):
+                    emit(pending.pop(0).result())
+        except Exception as exc:  # the whole job fails: no window, no clean reference, no ground truth
+            err = _error(exc)
+            for fut in pending:
+                emit(fut.result())
+            pending = []
+            for s in job.samples:
+                if s.name not in skip and s.name not in done:
+                    emit(_record(s, "failed", time.perf_counter() - t0, error=err))
+        for fut in pending:
+            emit(fut.result())
     return records
