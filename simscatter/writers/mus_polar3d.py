@@ -60,8 +60,13 @@ def size_line(n_samples: int, width_px: int, height_px: int, spp: int) -> str:
             f"({MAT_BYTES_PER_PX} bytes per pixel before compression), {n_samples * per:.3g} MB in all")
 
 
+#: zlib level of the PNGs: an 8-bit full-size analyzer image in 0.03 s at level 1 (564 kB) against
+#: 0.17 s at PIL's default 6 (485 kB); six PNGs per sample
+PNG_ZLIB_LEVEL = 1
+
+
 def _png(path: Path, array: np.ndarray) -> None:
-    Image.fromarray(array).save(path, format="PNG", optimize=False)
+    Image.fromarray(array).save(path, format="PNG", optimize=False, compress_level=PNG_ZLIB_LEVEL)
 
 
 def to_u8(x: np.ndarray) -> np.ndarray:
@@ -159,7 +164,8 @@ def _stage(out: Path, cap, exr: bool, stage: Path) -> list[tuple[Path, Path]]:
                    "normals, camera frame (x right, y up, z towards the camera): R, G, B = x, y, z; 0 off the mask")
     if cap.raw is not None:
         ext, img = raw_image(cap)
-        img.save(raw_stage / f"{cap.name}{ext}", format="PNG" if ext == ".png" else "BMP")
+        img.save(raw_stage / f"{cap.name}{ext}", **({"format": "PNG", "compress_level": PNG_ZLIB_LEVEL} if ext == ".png"
+                                                   else {"format": "BMP"}))
     folder = out / RAW_DIR / cap.name.rsplit("_", 1)[0]
     moves = [(f, folder / f.name) for f in sorted(raw_stage.iterdir())]
     if exr:
