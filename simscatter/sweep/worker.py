@@ -7,7 +7,8 @@ import dataclasses
 import json
 import os
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..simulate import set_threads
@@ -35,10 +36,8 @@ def _error(exc: BaseException) -> str:
     return msg[:500]
 
 
-def _done(record: dict) -> Future:
-    fut = Future()
-    fut.set_result(record)
-    return fut
+#: samples of a job handed to its writer thread and not yet written
+WRITES_IN_FLIGHT = 2
 
 
 def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_sample=None) -> list[dict]:
@@ -57,16 +56,19 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
     by_k = {s.k: s for s in job.samples}
     records = []
 
-    def emit(rec):
-        records.append(rec)
-        if on_sample is not None:
-            on_sample(rec)
+    lock = threading.Lock()
+    failures = []
+
+    def emit(rec):   # from the writer thread as each sample lands, or from this one
+        with lock:
+            records.append(rec)
+            if on_sample is not None:
+                on_sample(rec)
 
     if all(s.name in skip for s in job.samples):
         return records
     t0 = time.perf_counter()
     done = set()
-    pending = []   # futures of records, in render order
 
     def write(s, item, since: float) -> dict:
         try:
@@ -83,10 +85,23 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
         except Exception as exc:
             return _record(s, "failed", time.perf_counter() - since, error=_error(exc))
 
-    # Each sample is written on a thread while the next one renders (the renderer's and the
-    # denoiser's threads leave a core idle in the writer's zlib, PNG and hashing work); a record is
-    # emitted (journaled) only once its files are in place, in render order, one write in flight.
+    # Each sample is written on a thread while the next one is made (the renderer's and the
+    # denoiser's threads leave a core idle in the writer's zlib, PNG and hashing work). Every record
+    # goes through that one thread, so records are emitted (journaled) in render order, each as soon
+    # as its sample's files are in place. At most WRITES_IN_FLIGHT samples wait for the writer (the
+    # memory bound: one being written, one queued).
+    slots = threading.BoundedSemaphore(WRITES_IN_FLIGHT)
     with ThreadPoolExecutor(1, thread_name_prefix="simscatter-write") as writer:
+        def then_emit(fn, *args):
+            def done(f):
+                slots.release()
+                try:
+                    emit(f.result())
+                except BaseException as exc:  # noqa: BLE001 - the journal failed: raised below, in this job
+                    failures.append(exc)
+            slots.acquire()
+            writer.submit(fn, *args).add_done_callback(done)
+
         try:
             set_threads(threads)
             spec = job.spec()
@@ -104,19 +119,14 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
                 done.add(s.name)
                 since, t0 = t0, time.perf_counter()
                 if item.error is not None:
-                    pending.append(_done(_record(s, "failed", t0 - since, error=_error(item.error))))
+                    then_emit(_record, s, "failed", t0 - since, None, _error(item.error))
                 else:
-                    pending.append(writer.submit(write, s, item, since))
-                while len(pending) > 1 or (pending and pending[0].done()):
-                    emit(pending.pop(0).result())
+                    then_emit(write, s, item, since)
         except Exception as exc:  # the whole job fails: no window, no clean reference, no ground truth
             err = _error(exc)
-            for fut in pending:
-                emit(fut.result())
-            pending = []
             for s in job.samples:
                 if s.name not in skip and s.name not in done:
-                    emit(_record(s, "failed", time.perf_counter() - t0, error=err))
-        for fut in pending:
-            emit(fut.result())
+                    then_emit(_record, s, "failed", time.perf_counter() - t0, None, err)
+    if failures:
+        raise failures[0]
     return records
