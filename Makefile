@@ -33,6 +33,7 @@ bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench --series --width 128 --height 107 --spp 64 --seeds 4 --strip-rows 16
 	$(BIN)/python -m simscatter.bench --quality
 	$(BIN)/python -m simscatter.bench --pretrain
+	$(BIN)/python -m simscatter.bench --object-view
 
 # The learning benchmark (BENCHMARKS.md "Learning"): renders its data, trains and scores the baseline U-Net,
 # ~70 min on 2 cores; rerun to resume

@@ -47,3 +47,16 @@ def test_rel_noise_recovers_a_known_noise():
     assert _rel_noise(imgs, mask) == pytest.approx(0.15, rel=0.03)
     assert _rel_noise(imgs, ~mask) == pytest.approx(0.30, rel=0.03)
     assert _rel_noise(imgs[:2], mask) == pytest.approx(0.15, rel=0.05)
+
+
+@pytest.mark.slow
+def test_object_view_bench_reports_every_stage_and_a_total_that_holds_them(capsys, variant):
+    from simscatter.bench.cli import main
+    main(["--object-view", "--quick", "--quick-width", "24", "--quick-height", "20"])
+    out = capsys.readouterr().out
+    rows = dict(re.findall(r"^\| (.+?) \| ([0-9.]+) \|$", out, re.M))
+    for stage in ("scene build", "renders (clean + the pass)", "ground truth", "camera model, sidecars, rest"):
+        assert stage in rows, out
+    write_s = float(re.search(r"\| write \(7 samples; CPU s\) \| ([0-9.]+) \(", out).group(1))
+    total_s = float(re.search(r"\| \*\*total \(CPU s\)\*\* \| \*\*([0-9.]+) \(", out).group(1))
+    assert abs(sum(map(float, rows.values())) + write_s - total_s) < 0.2   # the stages add up to the total

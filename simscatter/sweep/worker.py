@@ -37,7 +37,7 @@ def _error(exc: BaseException) -> str:
 
 
 #: samples of a job handed to its writer thread and not yet written
-WRITES_IN_FLIGHT = 2
+WRITES_IN_FLIGHT = 1
 
 
 def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_sample=None) -> list[dict]:
@@ -88,8 +88,8 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
     # Each sample is written on a thread while the next one is made (the renderer's and the
     # denoiser's threads leave a core idle in the writer's zlib, PNG and hashing work). Every record
     # goes through that one thread, so records are emitted (journaled) in render order, each as soon
-    # as its sample's files are in place. At most WRITES_IN_FLIGHT samples wait for the writer (the
-    # memory bound: one being written, one queued).
+    # as its sample's files are in place. At most WRITES_IN_FLIGHT samples are with the writer (the
+    # memory bound: one being written while the next is made).
     slots = threading.BoundedSemaphore(WRITES_IN_FLIGHT)
     with ThreadPoolExecutor(1, thread_name_prefix="simscatter-write") as writer:
         def then_emit(fn, *args):

@@ -73,9 +73,9 @@ def to_u8(x: np.ndarray) -> np.ndarray:
     return np.round(np.clip(x, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
-#: zlib level of the .mat's compressed variables. Measured on a full-size 16-spp sample (1224x1024,
-#: BENCHMARKS.md "Writing a sample"): level 1 gives 100.5 MB in 2.9 s of CPU, scipy's default 6 gives
-#: 98.7 MB in 7.4 s; noisy float32 mantissas do not compress, so a higher level buys 2% for 2.5x the time
+#: zlib level of the .mat's compressed variables. On a full-size sample (1224x1024; BENCHMARKS.md
+#: "The full twin, measured") level 1 gives 100.5 MB in 2.9 s of CPU, scipy's default 6 98.7 MB in
+#: 7.4 s: noisy float32 mantissas hardly compress, so a higher level buys 2% for 2.5x the time
 MAT_ZLIB_LEVEL = 1
 #: MATLAB v5 data type of a compressed element (MAT-File Format, MathWorks, 2023, Table 1-1)
 _MI_COMPRESSED = 15
