@@ -3,13 +3,26 @@
 What is fitted, and to what
 ---------------------------
 The data (``MuS-Polar3D_Mat/<Object>_<view>_<k>.mat``: ``images``, ``CleanWater``, ``mask``) is
-reduced to statistics the twin predicts quickly:
+reduced to linear statistics (``LINEAR``: means over a region of the Stokes vector S0 = I0 + I90,
+S1 = I0 - I90, S2 = I45 - I135 of the four angle images) and what follows from them:
 
 - per dose (k = 0 from ``CleanWater``, k >= 1 from ``images``), pooled over the object-views: the
-  mean Stokes vector (S0 = I0 + I90, S1 = I0 - I90, S2 = I45 - I135) of the object-free pixels (off
-  the mask dilated by ``BACKGROUND_MARGIN`` of the width), as its S0, DoP and AoP [deg];
-- per object-view: the clean object's brightness (mean S0 over the mask of ``CleanWater``);
-- per object-view and dose k >= 1: the turbid-to-clean ratio of the mean S0 over the mask.
+  mean Stokes vector of the object-free pixels (off the mask dilated by ``BACKGROUND_MARGIN`` of the
+  width) as its S0, DoP and AoP [deg], and the backdrop's vertical gradient, the mean S0 of the
+  object-free pixels in the top band (``BAND`` of the height) over that in the bottom band;
+- per object-view: the clean object's brightness (mean S0 over the object pixels of ``CleanWater``)
+  and its top-to-bottom ratio (above / below the object's centroid row);
+- per object-view and dose k >= 1: the turbid-to-clean ratio of the mean S0 over the object pixels.
+
+The object pixels are the mask eroded by ``OBJECT_EROSION`` of the width: the edge pixels mix object
+and backdrop in proportions that depend on the resolution (and a denoiser blurs them); on the
+eroded mask a small scanned object's statistics at the surrogate's 64x54 and the data's 96x80 agree
+within 0.1-0.6 % (converged renders), where the full mask's clean S0 differ by 1-1.5 %.
+
+Why the gradients: both lights brighten the veil, and the object, with the dose; only the ceiling
+panel polarizes the veil (its DoP) and lights the scene from above, so the backdrop's and the
+object's top-to-bottom ratios tell the panel from the uniform environment where the brightness alone
+lets one trade against the other.
 
 The unknowns: ``medium.concentration_scale``, ``lighting.radiance``, ``lighting.ceiling_radiance``
 and ``camera.exposure_gain``.
@@ -21,24 +34,41 @@ noise), and the medium enters only through the stock's dilution q = concentratio
 (dose + water) (``optics.emulsion``: every per-stock quantity is multiplied by it). So the twin is
 rendered once per light (environment alone: radiance 1, no panel; panel alone: ceiling radiance 1, no
 environment) at a few dilution nodes 0 .. q_max per object-view, at a small size, noise off; the
-statistics' linear parts (mean Stokes over the background, mean S0 over the object) are tabulated
-and interpolated over q with a cubic spline, and combined as
+linear statistics are tabulated and interpolated over q with a cubic spline, and combined as
 
-    mean Stokes = exposure_gain x (radiance x T_env(q) + ceiling_radiance x T_panel(q)).
+    statistic = exposure_gain x (radiance x T_env(q) + ceiling_radiance x T_panel(q)).
 
-DoP, AoP and the ratio follow from the combined means. ``scipy.optimize.least_squares`` fits the
-identifiable parameters (log-parametrised); the uncertainties are the Jacobian's (J^T J)^-1 scaled by
-the reduced chi^2. Identifiability is read off the singular values of the Jacobian in all four
-parameters: the gain multiplies both radiances, so exposure_gain x radiance and exposure_gain x
-ceiling_radiance are all the data fixes (a null direction of the Jacobian); the gain is held at the
-scene's value and the radiances are reported for it.
+DoP, AoP and the ratios follow from the combined means. Each object is rendered with its own
+material: ``--materials`` (:func:`read_materials`: every object of the data must be listed, an
+unknown material or an unlisted object is bad input); without it every object is the scene's
+``object.material``, which the report says per object and warns about (a glazed object rendered as
+resin misses its highlights, and the fit moves the lights to make up for them).
+
+The surrogate is rendered twice, with seeds ``seed`` and ``seed + 1``; the table is their mean and
+half their difference its Monte Carlo error (the two independent halves of ``quality.py``'s
+references), pooled over the doses of each statistic, which is added in quadrature to the
+statistic's sigma (``SIGMA_*``). A small glossy object's highlights make its statistics noisy at a
+few samples per pixel (a clean top-to-bottom ratio scatters by 8 % between seeds at 64x54 and
+16 spp): the error lets the fit weigh them for what they are.
+
+``scipy.optimize.least_squares`` fits the identifiable parameters (log-parametrised), twice (the
+surrogate's error read at the start, then at the first solution); the uncertainties are the
+Jacobian's (J^T J)^-1 scaled by the reduced chi^2 where it exceeds 1 (never shrunk below the
+sigmas). Identifiability is read off the singular values of the Jacobian in all four parameters: the
+gain multiplies both radiances, so exposure_gain x radiance and exposure_gain x ceiling_radiance are
+all the data fixes (a null direction of the Jacobian); the gain is held at the scene's value and the
+radiances are reported for it.
 
 Not fitted (held at the scene's values, named in the output): the tank, the backdrop, the ceiling's
-height and size, the object's material. Each object is rendered with the data's own mesh
-``MuS-Polar3D_3D/<Object>.obj`` where the folder has one (a twin-made set does), else the built-in
-shape named like it (``Sphere`` -> ``sphere``); any other object is stood in for by the scene's
-object, which the output warns about (its object statistics are then a proxy), as it warns when the
-fit's residuals say the twin does not explain the data (:func:`fit_warnings`).
+height and size, the objects' materials (given or the scene's). Each object is rendered with the
+data's own mesh ``MuS-Polar3D_3D/<Object>.obj`` where the folder has one (a twin-made set does),
+else the built-in shape named like it (``Sphere`` -> ``sphere``); any other object is stood in for
+by the scene's object, which the output warns about (its object statistics are then a proxy), as
+it warns when the fit's residuals say the twin does not explain the data (:func:`fit_warnings`).
+The data's own noise is not modelled: a capture's noise on a mean over hundreds of pixels is small
+against the sigmas, but a twin-made capture at the ``dataset`` preset (16 spp, denoised) carries
+Monte Carlo scatter and the denoiser's bias on glossy objects in turbid water (-7 % on a small glazed
+object's turbid-to-clean ratio at 60 ml against a converged render), which the fit sees as misfit.
 """
 from __future__ import annotations
 
@@ -59,10 +89,20 @@ MAT_DIR = "MuS-Polar3D_Mat"
 _NAME = re.compile(r"^(?P<object>[^_]+)_(?P<view>[^_]+)_(?P<k>\d+)$")
 #: object-free pixels: off the mask dilated by this fraction of the image width
 BACKGROUND_MARGIN = 0.05
+#: object pixels: the mask eroded by this fraction of the image width (at least 1 px; the mask itself
+#: where nothing would be left). The pixels the object's edge only partly covers mix it with the
+#: backdrop in proportions that depend on the resolution (and a denoiser blurs them), so a small
+#: object's mean S0 over the full mask differs between the data's size and the surrogate's
+OBJECT_EROSION = 0.01
+#: the backdrop's vertical gradient: the object-free pixels of the top and of the bottom band, each
+#: this fraction of the image height
+BAND = 1.0 / 3.0
 #: the parameters, in the order of every vector below (dotted scene keys)
 PARAMS = ("medium.concentration_scale", "lighting.radiance", "lighting.ceiling_radiance", "camera.exposure_gain")
-#: residual scales: relative error of a brightness, absolute error of a DoP / a ratio, AoP [deg]
+#: residual scales: relative error of a brightness and of a top-to-bottom ratio, absolute error of a
+#: DoP / a turbid-to-clean ratio, AoP [deg]
 SIGMA_LOG_S0 = 0.02
+SIGMA_LOG_GRADIENT = 0.02
 SIGMA_DOP = 0.01
 SIGMA_RATIO = 0.01
 SIGMA_AOP_DEG = 2.0
@@ -72,6 +112,13 @@ AOP_MIN_DOP = 0.03
 NULL_RTOL = 1e-6
 #: a fitted parameter whose relative 1-sigma exceeds this is reported as poorly constrained
 WEAK_REL = 0.2
+#: the linear statistics of one image, in the order of every such vector below: means over a region
+#: of the Stokes vector of the four angle images, so each is linear in each light's radiance and in
+#: the gain (the surrogate tabulates them per light). bg: the object-free pixels; bg_top, bg_bottom:
+#: those in the top / bottom band (BAND); obj: the object pixels (OBJECT_EROSION); obj_top,
+#: obj_bottom: those above / below the object's centroid row
+LINEAR = ("bg_s0", "bg_s1", "bg_s2", "bg_top_s0", "bg_bottom_s0", "obj_s0", "obj_top_s0", "obj_bottom_s0")
+_I = {name: i for i, name in enumerate(LINEAR)}
 
 
 # --------------------------------------------------------------------------- the data's statistics
@@ -79,15 +126,32 @@ WEAK_REL = 0.2
 
 @dataclass
 class ViewStats:
-    """One object-view of the data (or of the surrogate at one dilution)."""
+    """One object-view of the data: its images' linear statistics per dose index."""
     object: str
     view: str
-    clean_object_s0: float                      # mean S0 over the mask, clean water
-    clean_bg_stokes: np.ndarray                 # (3,) mean S0, S1, S2 off the object, clean water
-    bg_stokes: dict = field(default_factory=dict)   # k -> (3,) mean Stokes off the object
-    ratio: dict = field(default_factory=dict)       # k -> turbid / clean mean S0 on the object
+    lin: dict = field(default_factory=dict)     # k -> (len(LINEAR),); k = 0: the clean capture
     n_bg_px: int = 0
     n_obj_px: int = 0
+
+    @property
+    def clean_object_s0(self) -> float:
+        """Mean S0 over the object pixels, clean water."""
+        return float(self.lin[0][_I["obj_s0"]])
+
+    @property
+    def clean_bg_stokes(self) -> np.ndarray:
+        return self.lin[0][:3]
+
+    @property
+    def bg_stokes(self) -> dict:
+        """k >= 1 -> (3,) mean Stokes off the object."""
+        return {k: v[:3] for k, v in self.lin.items() if k >= 1}
+
+    @property
+    def ratio(self) -> dict:
+        """k >= 1 -> turbid / clean mean S0 on the object."""
+        c = self.clean_object_s0
+        return {k: float(v[_I["obj_s0"]] / c) if c > 0 else 0.0 for k, v in self.lin.items() if k >= 1}
 
 
 @dataclass
@@ -102,6 +166,10 @@ class DataStats:
     def ks(self) -> list:
         return sorted(self.doses_ml)
 
+    @property
+    def objects(self) -> list:
+        return sorted({v.object for v in self.views})
+
 
 def background_mask(mask: np.ndarray, margin: float = BACKGROUND_MARGIN) -> np.ndarray:
     """Pixels off the object: not within ``margin`` x width of the mask (a square dilation)."""
@@ -112,9 +180,45 @@ def background_mask(mask: np.ndarray, margin: float = BACKGROUND_MARGIN) -> np.n
     return ~grown
 
 
+def object_region(mask: np.ndarray, erosion: float = OBJECT_EROSION) -> np.ndarray:
+    """The object pixels the statistics use: ``mask`` eroded by ``erosion`` x width (at least 1 px),
+    or the mask itself where the erosion would leave nothing."""
+    from scipy import ndimage
+    m = np.asarray(mask, bool)
+    r = max(1, int(round(erosion * m.shape[1])))
+    inner = ndimage.binary_erosion(m, structure=np.ones((2 * r + 1, 2 * r + 1), bool))
+    return inner if inner.any() else m
+
+
 def mean_stokes(images: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """(3,) mean S0, S1, S2 of four angle images (H, W, 4) over a boolean region."""
+    """(3,) mean S0, S1, S2 of four angle images (H, W, 4) over a boolean region (NaN if empty)."""
+    if not np.any(region):
+        return np.full(3, np.nan)
     return polar.stokes_from_images(np.asarray(images, np.float64)[region]).mean(axis=0)
+
+
+def regions(mask: np.ndarray) -> dict:
+    """The boolean regions of LINEAR's statistics for an object mask (H, W)."""
+    m = np.asarray(mask, bool)
+    h = m.shape[0]
+    rows = np.arange(h)[:, None] + 0.5                       # pixel centres, from the top
+    bg = background_mask(m)
+    obj = object_region(m)
+    centre = float(np.broadcast_to(rows, m.shape)[obj].mean())
+    return {"bg": bg, "bg_top": bg & (rows < BAND * h), "bg_bottom": bg & (rows > (1.0 - BAND) * h),
+            "obj": obj, "obj_top": obj & (rows < centre), "obj_bottom": obj & (rows >= centre)}
+
+
+def linear_stats(images: np.ndarray, mask: np.ndarray, reg: dict | None = None) -> np.ndarray:
+    """(len(LINEAR),) the linear statistics of four angle images (H, W, 4) for an object mask; NaN for
+    a statistic whose region is empty (it is then left out of the fit)."""
+    reg = regions(mask) if reg is None else reg
+    s = polar.stokes_from_images(np.asarray(images, np.float64))[..., :3]
+
+    def mean(r, c=0):
+        return float(s[..., c][r].mean()) if r.any() else float("nan")
+    return np.array([mean(reg["bg"], 0), mean(reg["bg"], 1), mean(reg["bg"], 2), mean(reg["bg_top"]),
+                     mean(reg["bg_bottom"]), mean(reg["obj"]), mean(reg["obj_top"]), mean(reg["obj_bottom"])])
 
 
 def dop_aop_deg(s: np.ndarray) -> tuple[float, float]:
@@ -180,6 +284,62 @@ def parse_doses(text: str | None) -> dict | str | None:
     return pairs
 
 
+MATERIALS_COLUMNS = "object,material (or a sweep's objects.csv: file,material[,name][,split])"
+
+
+def read_materials(path: str | Path, objects) -> dict:
+    """``--materials``: {object: material} for every object in ``objects`` (the data's names), from a
+    CSV with columns ``object,material``, or the ``objects.csv`` a sweep's ``--objects`` folder holds
+    (``file,material[,name][,split]``: the object is ``name``, else the file's stem, as the sweep names
+    it). A material is a preset name or a material TOML (relative paths: from the CSV's folder).
+    Raises SpecError for an unreadable or malformed file, an unknown material, and an object of the
+    data the file does not list (each object must be rendered as what it is, so none is guessed);
+    rows for objects the data does not hold are ignored."""
+    import csv
+
+    from .capture import object_name
+    from .materials import load_material
+    p = Path(path)
+    try:
+        with open(p, newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise SpecError(f"--materials {path}: {getattr(exc, 'strerror', None) or exc}") from None
+    cols = {c.strip() for c in (rows[0].keys() if rows else []) if c is not None}
+    if any(None in r or None in r.values() for r in rows):
+        raise SpecError(f"--materials {path}: a row has more or fewer fields than the header ({MATERIALS_COLUMNS})")
+    if cols == {"object", "material"}:
+        named = [((r.get("object") or "").strip(), r) for r in rows]
+    elif {"file", "material"} <= cols <= {"file", "material", "name", "split"}:
+        named = [((r.get("name") or "").strip() or Path((r.get("file") or "").strip()).stem, r) for r in rows]
+    else:
+        raise SpecError(f"--materials {path}: columns must be {MATERIALS_COLUMNS}; got "
+                        f"{','.join(sorted(cols)) or 'none'}")
+    out, where = {}, {}
+    for line, (label, row) in enumerate(named, start=2):
+        at = f"--materials {path} line {line}"
+        if not label:
+            raise SpecError(f"{at}: no object name")
+        name = object_name(label)
+        value = (row.get("material") or "").strip()
+        if not value:
+            raise SpecError(f"{at}: no material for {name}")
+        if value.endswith(".toml") and not Path(value).is_absolute():
+            value = str((p.parent / value).resolve())
+        if name in out and out[name] != value:
+            raise SpecError(f"{at}: {name} is given two materials ({out[name]} on line {where[name]}, {value})")
+        try:
+            load_material(value)
+        except SpecError as exc:
+            raise SpecError(f"{at}: {exc}") from None
+        out[name], where[name] = value, line
+    missing = sorted(set(objects) - set(out))
+    if missing:
+        raise SpecError(f"--materials {path}: no material for {', '.join(missing)} (the data's objects: "
+                        f"{', '.join(sorted(set(objects)))}); list every object")
+    return {o: out[o] for o in sorted(set(objects))}
+
+
 def _dose_ml(path: Path, k: int, given=None) -> float:
     """The sample's dose: its sidecar's (a simscatter dataset), else the user's (``--doses``: 'real'
     or {k: ml}); k = 0 is clean water. Raises SpecError where neither says (names alone are not read
@@ -226,39 +386,41 @@ def read_data(folder: str | Path, doses_given=None) -> DataStats:
         k = int(m["k"])
         a = _read_mat(p)
         key = (m["object"], m["view"])
-        bg = background_mask(a["mask"])
+        reg = regions(a["mask"])
         dose = _dose_ml(p, k, doses_given)
         if k in doses and abs(doses[k] - dose) > 1e-9:
             raise SpecError(f"{p}: dose index {k} is {dose:g} ml here but {doses[k]:g} ml in another capture")
         doses[k] = dose
         if key not in views:
-            views[key] = ViewStats(object=m["object"], view=m["view"],
-                                   clean_object_s0=float(mean_stokes(a["clean"], a["mask"])[0]),
-                                   clean_bg_stokes=mean_stokes(a["clean"], bg),
-                                   n_bg_px=int(bg.sum()), n_obj_px=int(a["mask"].sum()))
+            views[key] = ViewStats(object=m["object"], view=m["view"], lin={0: linear_stats(a["clean"], a["mask"], reg)},
+                                   n_bg_px=int(reg["bg"].sum()), n_obj_px=int(reg["obj"].sum()))
             doses.setdefault(0, 0.0)
         v = views[key]
         if k >= 1:
-            v.bg_stokes[k] = mean_stokes(a["images"], bg)
-            obj = mean_stokes(a["images"], a["mask"])[0]
-            v.ratio[k] = float(obj / v.clean_object_s0) if v.clean_object_s0 > 0 else 0.0
+            v.lin[k] = linear_stats(a["images"], a["mask"], reg)
         n_sat += int((a["images"] >= 1.0).sum())
         n_val += a["images"].size
     for v in views.values():
-        if v.clean_object_s0 <= 0:
+        if not v.clean_object_s0 > 0:
             raise SpecError(f"--real {folder}: the clean object {v.object}_{v.view} is black (mean S0 = 0)")
     return DataStats(folder=str(root), views=[views[k] for k in sorted(views)], doses_ml=doses,
                      files=[p.stem for p in paths], saturated_fraction=n_sat / max(n_val, 1))
 
 
-def pooled(stats: DataStats) -> dict:
-    """k -> (3,) background mean Stokes pooled over the object-views holding that dose."""
+def pooled_linear(lin: dict, ks) -> dict:
+    """k -> (len(LINEAR),) the mean over the object-views holding dose k of their linear statistics
+    (``lin``: (object, view) -> {k: vector})."""
     out = {}
-    for k in stats.ks:
-        vs = [v.clean_bg_stokes if k == 0 else v.bg_stokes[k] for v in stats.views if k == 0 or k in v.bg_stokes]
+    for k in ks:
+        vs = [d[k] for d in lin.values() if k in d]
         if vs:
             out[k] = np.mean(vs, axis=0)
     return out
+
+
+def pooled(stats: DataStats) -> dict:
+    """k -> (3,) background mean Stokes pooled over the object-views holding that dose."""
+    return {k: v[:3] for k, v in pooled_linear({(v.object, v.view): v.lin for v in stats.views}, stats.ks).items()}
 
 
 # --------------------------------------------------------------------------- the surrogate
@@ -266,27 +428,30 @@ def pooled(stats: DataStats) -> dict:
 
 @dataclass
 class Table:
-    """Per object-view and light: the linear statistics at the dilution nodes (noise off, gain 1)."""
+    """Per object-view and light: the linear statistics (LINEAR) at the dilution nodes (noise off, gain 1)."""
     q_nodes: np.ndarray                         # (n,) stock dilution [-]
-    bg: dict                                    # (object, view) -> {light: (n, 3) mean Stokes off the object}
-    obj: dict                                   # (object, view) -> {light: (n,) mean S0 on the object}
+    lin: dict                                   # (object, view) -> {light: (n, len(LINEAR))}
     shapes: dict                                # (object, view) -> the shape rendered
     width_px: int
     height_px: int
     spp: int
     seed: int
+    halves: tuple = ()                               # the two independent renders lin is the mean of
+    materials: dict = field(default_factory=dict)    # (object, view) -> the material rendered (name or TOML)
+    materials_given: bool = False                    # from --materials (else: the scene's, for every object)
     seconds: float = 0.0
     splines: dict = field(default_factory=dict)
     substituted: list = field(default_factory=list)  # objects without a mesh: the scene's stood in
 
-    def at(self, key, light: str, q: float) -> tuple[np.ndarray, float]:
+    def at(self, key, light: str, q: float, half: int | None = None) -> np.ndarray:
+        """(len(LINEAR),) the statistics of one object-view under one light at dilution ``q``: of the
+        mean of the two renders, or of one of them (``half`` 0 or 1)."""
         from scipy.interpolate import CubicSpline
-        sk = (key, light)
+        sk = (key, light, half)
         if sk not in self.splines:
-            self.splines[sk] = (CubicSpline(self.q_nodes, self.bg[key][light], axis=0),
-                                CubicSpline(self.q_nodes, self.obj[key][light]))
-        b, o = self.splines[sk]
-        return np.asarray(b(q), float), float(o(q))
+            y = self.lin[key][light] if half is None else self.halves[half][key][light]
+            self.splines[sk] = CubicSpline(self.q_nodes, y, axis=0)
+        return np.asarray(self.splines[sk](q), float)
 
 
 LIGHTS = ("env", "panel")
@@ -313,10 +478,21 @@ def shape_for(spec: SceneSpec, object_name: str, folder: str | Path | None = Non
     return (low, False) if low in BUILTIN_SHAPES else (spec.object.shape, True)
 
 
+def material_label(material: str) -> str:
+    """How the report names a material: a preset's name, a TOML file's name."""
+    return Path(material).name if material.endswith(".toml") else material
+
+
 def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9, width_px: int = 64,
-                height_px: int = 54, spp: int = 16, seed: int = 0, folder=None, log=print) -> Table:
+                height_px: int = 54, spp: int = 16, seed: int = 0, folder=None, materials: dict | None = None,
+                log=print) -> Table:
     """Render the surrogate: for each (object, view) and light, ``n_nodes`` dilutions 0 .. ``q_max``.
-    Every render uses the same ``seed`` (correlated sampling: the tabulated curves are smooth in q)."""
+    ``materials``: object -> material (preset name or TOML path; :func:`read_materials`); None: every
+    object as the scene's ``object.material``. Everything is rendered twice, with ``seed`` and
+    ``seed + 1``: the table is the mean of the two, and half their difference is its Monte Carlo
+    error (the two independent halves of a reference, as in ``quality.py``), which the fit adds to
+    each statistic's sigma. Within one seed every dilution uses the same paths (correlated sampling:
+    the tabulated curves are smooth in q)."""
     import time
 
     from .capture import capture
@@ -331,8 +507,7 @@ def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9,
     base = spec.with_overrides({"render.width_px": width_px, "render.height_px": height_px, "render.spp": spp,
                                 "camera.noise": "off", "camera.exposure": "fixed", "camera.exposure_gain": 1.0,
                                 "camera.mosaic": "off", "medium.turbidity_curve": "model"})
-    mat = load_material(base.object.material)
-    bg, obj, shapes = {}, {}, {}
+    halves, shapes, mats = ({}, {}), {}, {}
     substituted = set()
     eff_spp = spp
     for (o, v) in views:
@@ -340,29 +515,32 @@ def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9,
         shapes[(o, v)] = shape
         if stand_in:
             substituted.add(o)
-        bg[(o, v)], obj[(o, v)] = {}, {}
-        for light in LIGHTS:
-            s_l = base.with_overrides({"object.shape": shape, **_light_overrides(light)})
-            ref = None
-            rows_b, rows_o = [], []
-            for q in q_nodes:
-                if q == 0.0:
-                    cap, _ = capture(s_l, mat, v, 0.0, k=0, seed=seed, with_clean=False)
-                    ref = cap
-                else:
-                    s_q = s_l.with_overrides({"medium.concentration_scale": float(q * (d_ref + water) / d_ref)})
-                    cap, _ = capture(s_q, mat, v, d_ref, k=1, seed=seed, clean=ref)
-                eff_spp = int(cap.metadata["spp"])  # the sampler's (stratified rounds to a square)
-                mask = cap.ground_truth.mask
-                imgs = camera.micropolarizer_images(cap.stokes.astype(np.float64), spec.camera.extinction_ratio)
-                rows_b.append(mean_stokes(imgs, background_mask(mask)))
-                rows_o.append(float(mean_stokes(imgs, mask)[0]))
-            bg[(o, v)][light] = np.array(rows_b)
-            obj[(o, v)][light] = np.array(rows_o)
-            log(f"surrogate: {o}_{v} ({shape}), {light}: {n_nodes} dilutions rendered "
-                f"({time.perf_counter() - t0:.0f} s so far)")
-    return Table(q_nodes=q_nodes, bg=bg, obj=obj, shapes=shapes, width_px=width_px, height_px=height_px,
-                 spp=eff_spp, seed=seed, seconds=time.perf_counter() - t0, substituted=sorted(substituted))
+        material = materials[o] if materials is not None else base.object.material
+        mats[(o, v)] = material
+        mat = load_material(material)
+        for h, sd in enumerate((seed, seed + 1)):
+            halves[h][(o, v)] = {}
+            for light in LIGHTS:
+                s_l = base.with_overrides({"object.shape": shape, **_light_overrides(light)})
+                ref = None
+                rows = []
+                for q in q_nodes:
+                    if q == 0.0:
+                        cap, _ = capture(s_l, mat, v, 0.0, k=0, seed=sd, with_clean=False)
+                        ref = cap
+                    else:
+                        s_q = s_l.with_overrides({"medium.concentration_scale": float(q * (d_ref + water) / d_ref)})
+                        cap, _ = capture(s_q, mat, v, d_ref, k=1, seed=sd, clean=ref)
+                    eff_spp = int(cap.metadata["spp"])  # the sampler's (stratified rounds to a square)
+                    imgs = camera.micropolarizer_images(cap.stokes.astype(np.float64), spec.camera.extinction_ratio)
+                    rows.append(linear_stats(imgs, cap.ground_truth.mask))
+                halves[h][(o, v)][light] = np.array(rows)
+        log(f"surrogate: {o}_{v} ({shape}, {material_label(material)}): 2 lights x {n_nodes} dilutions x seeds "
+            f"{seed}, {seed + 1} rendered ({time.perf_counter() - t0:.0f} s so far)")
+    lin = {key: {light: 0.5 * (halves[0][key][light] + halves[1][key][light]) for light in LIGHTS} for key in halves[0]}
+    return Table(q_nodes=q_nodes, lin=lin, halves=halves, shapes=shapes, width_px=width_px, height_px=height_px, spp=eff_spp,
+                 seed=seed, materials=mats, materials_given=materials is not None,
+                 seconds=time.perf_counter() - t0, substituted=sorted(substituted))
 
 
 # --------------------------------------------------------------------------- model and residuals
@@ -373,36 +551,20 @@ def dilution(scale: float, dose_ml: float, water_ml: float) -> float:
     return scale * dose_ml / (dose_ml + water_ml)
 
 
-@dataclass
-class Prediction:
-    bg: dict                                    # k -> (3,) pooled background mean Stokes
-    clean_obj: dict                             # (object, view) -> mean S0
-    ratio: dict                                 # ((object, view), k) -> turbid / clean on the object
-
-
-def predict(table: Table, stats: DataStats, p: np.ndarray, water_ml: float) -> Prediction:
-    """The data's statistics for parameters ``p`` (PARAMS order, linear values)."""
+def predict(table: Table, stats: DataStats, p: np.ndarray, water_ml: float, half: int | None = None) -> dict:
+    """The data's linear statistics for parameters ``p`` (PARAMS order, linear values):
+    (object, view) -> {k: (len(LINEAR),)}, for the doses each object-view of the data holds (from one
+    of the surrogate's two renders with ``half``)."""
     scale, r_env, r_panel, gain = (float(x) for x in p)
     light_w = {"env": gain * r_env, "panel": gain * r_panel}
-    bg_sum: dict = {}
-    clean_obj, ratio = {}, {}
+    out = {}
     for v in stats.views:
         key = (v.object, v.view)
-        ks = [0] + sorted(v.bg_stokes)
-        for k in ks:
+        out[key] = {}
+        for k in sorted(v.lin):
             q = dilution(scale, stats.doses_ml[k], water_ml)
-            b = np.zeros(3)
-            o = 0.0
-            for light, w in light_w.items():
-                bl, ol = table.at(key, light, q)
-                b += w * bl
-                o += w * ol
-            bg_sum.setdefault(k, []).append(b)
-            if k == 0:
-                clean_obj[key] = o
-            else:
-                ratio[(key, k)] = o / clean_obj[key] if clean_obj[key] > 0 else 0.0
-    return Prediction(bg={k: np.mean(v, axis=0) for k, v in bg_sum.items()}, clean_obj=clean_obj, ratio=ratio)
+            out[key][k] = sum(w * table.at(key, light, q, half) for light, w in light_w.items())
+    return out
 
 
 def _wrap_deg(a: float) -> float:
@@ -415,29 +577,95 @@ class Residual:
     observed: float
     predicted: float
     weighted: float     # (pred - obs) / sigma, in the fit's units
+    sigma: float = 0.0  # in the statistic's units (relative for a brightness): the floor and the surrogate's error
 
 
-def residuals(pred: Prediction, stats: DataStats, obs_bg: dict) -> list:
+def _log_ratio(a: float, b: float) -> float:
+    return float(a / b) if a > 0 and b > 0 else float("nan")
+
+
+def statistics(lin: dict, stats: DataStats) -> list:
+    """(what, value, kind, sigma) of each statistic the fit compares, from linear statistics
+    ``lin`` ((object, view) -> {k: vector}: the data's or a prediction's). kind: "log" (a brightness
+    or a brightness ratio: compared as log(pred / obs)), "abs", or "deg" (an AoP, mod 180)."""
     out = []
-    for k, s in sorted(obs_bg.items()):
+    bg = pooled_linear(lin, stats.ks)
+    for k in sorted(bg):
         d = stats.doses_ml[k]
-        ps = pred.bg[k]
-        out.append(Residual(f"background S0, {d:g} ml", float(s[0]), float(ps[0]),
-                            math.log(max(ps[0], 1e-12) / max(s[0], 1e-12)) / SIGMA_LOG_S0))
-        dop_o, aop_o = dop_aop_deg(s)
-        dop_p, aop_p = dop_aop_deg(ps)
-        out.append(Residual(f"background DoP, {d:g} ml", dop_o, dop_p, (dop_p - dop_o) / SIGMA_DOP))
-        if dop_o >= AOP_MIN_DOP:
-            out.append(Residual(f"background AoP [deg, mod 180], {d:g} ml", aop_o, aop_p, _wrap_deg(aop_p - aop_o) / SIGMA_AOP_DEG))
+        b = bg[k]
+        dop, aop = dop_aop_deg(b[:3])
+        out += [(f"background S0, {d:g} ml", float(b[0]), "log", SIGMA_LOG_S0),
+                (f"background DoP, {d:g} ml", dop, "abs", SIGMA_DOP),
+                (f"background AoP [deg, mod 180], {d:g} ml", aop, "deg", SIGMA_AOP_DEG),
+                (f"background top/bottom S0, {d:g} ml", _log_ratio(b[_I["bg_top_s0"]], b[_I["bg_bottom_s0"]]),
+                 "log", SIGMA_LOG_GRADIENT)]
     for v in stats.views:
         key = (v.object, v.view)
-        po = pred.clean_obj[key]
-        out.append(Residual(f"clean object S0, {v.object}_{v.view}", v.clean_object_s0, po,
-                            math.log(max(po, 1e-12) / v.clean_object_s0) / SIGMA_LOG_S0))
-        for k in sorted(v.ratio):
-            pr = pred.ratio[(key, k)]
-            out.append(Residual(f"turbid/clean on the object, {v.object}_{v.view}, {stats.doses_ml[k]:g} ml",
-                                v.ratio[k], pr, (pr - v.ratio[k]) / SIGMA_RATIO))
+        c = lin[key][0]
+        name = f"{v.object}_{v.view}"
+        out += [(f"clean object S0, {name}", float(c[_I["obj_s0"]]), "log", SIGMA_LOG_S0),
+                (f"clean object top/bottom S0, {name}", _log_ratio(c[_I["obj_top_s0"]], c[_I["obj_bottom_s0"]]),
+                 "log", SIGMA_LOG_GRADIENT)]
+        for k in sorted(x for x in v.lin if x >= 1):
+            t = lin[key][k][_I["obj_s0"]]
+            out.append((f"turbid/clean on the object, {name}, {stats.doses_ml[k]:g} ml",
+                        float(t / c[_I["obj_s0"]]) if c[_I["obj_s0"]] > 0 else 0.0, "abs", SIGMA_RATIO))
+    return out
+
+
+def _observed(stats: DataStats) -> list:
+    """The data's statistics that enter the fit: finite ones, an AoP only where the DoP is at least
+    AOP_MIN_DOP (below it the angle is noise)."""
+    obs = statistics({(v.object, v.view): v.lin for v in stats.views}, stats)
+    keep = []
+    for i, (what, val, kind, _) in enumerate(obs):
+        if not math.isfinite(val):
+            continue
+        if kind == "deg" and not obs[i - 1][1] >= AOP_MIN_DOP:
+            continue
+        keep.append(i)
+    return [obs[i] + (i,) for i in keep]
+
+
+def _difference(kind: str, a: float, b: float) -> float:
+    """a - b in a statistic's units: log(a / b) for a brightness, mod 180 for an angle."""
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return 0.0
+    if kind == "log":
+        return math.log(max(a, 1e-12) / max(b, 1e-12))
+    return _wrap_deg(a - b) if kind == "deg" else a - b
+
+
+_DOSE_TAIL = re.compile(r", [0-9.eE+-]+ ml$")
+
+
+def surrogate_sigma(table: Table, stats: DataStats, p: np.ndarray, water_ml: float, observed: list) -> np.ndarray:
+    """Per observed statistic, the surrogate's Monte Carlo error at ``p``, in the statistic's units:
+    half the difference of the statistic from the two renders (the error of their mean), as an rms
+    over the doses of the same statistic (one difference is a one-sample estimate; the doses of an
+    object-view share their paths, so their errors are of one size)."""
+    if len(table.halves) != 2:
+        return np.zeros(len(observed))
+    a, b = (statistics(predict(table, stats, p, water_ml, h), stats) for h in (0, 1))
+    half = [0.5 * _difference(kind, a[i][1], b[i][1]) for _, _, kind, _, i in observed]
+    groups: dict = {}
+    for (what, *_), d in zip(observed, half):
+        groups.setdefault(_DOSE_TAIL.sub("", what), []).append(d)
+    rms = {g: math.sqrt(sum(d * d for d in ds) / len(ds)) for g, ds in groups.items()}
+    return np.array([rms[_DOSE_TAIL.sub("", what)] for what, *_ in observed])
+
+
+def residuals(pred: dict, stats: DataStats, observed: list | None = None, extra_sigma=None) -> list:
+    """Residual per statistic of the data (:func:`_observed`) against the prediction ``pred``; each
+    statistic's sigma is its floor and ``extra_sigma`` (the surrogate's error) in quadrature."""
+    observed = _observed(stats) if observed is None else observed
+    extra = np.zeros(len(observed)) if extra_sigma is None else extra_sigma
+    ps = statistics(pred, stats)
+    out = []
+    for (what, o, kind, sigma, i), e in zip(observed, extra):
+        pv = ps[i][1]
+        sg = math.hypot(sigma, e)
+        out.append(Residual(what, o, pv, _difference(kind, pv, o) / sg, sg))
     return out
 
 
@@ -468,18 +696,19 @@ def _start(spec: SceneSpec) -> np.ndarray:
                      spec.camera.exposure_gain], float)
 
 
-def _vector(table, stats, obs_bg, p, water):
-    return np.array([r.weighted for r in residuals(predict(table, stats, p, water), stats, obs_bg)])
+def _vector(table, stats, observed, p, water, extra=None):
+    return np.array([r.weighted for r in residuals(predict(table, stats, p, water), stats, observed, extra)])
 
 
-def _jacobian_log(table, stats, obs_bg, p, water, h=1e-4) -> np.ndarray:
+def _jacobian_log(table, stats, observed, p, water, extra=None, h=1e-4) -> np.ndarray:
     """d residual / d log p_i for all four parameters (central differences)."""
     cols = []
     for i in range(len(p)):
         up, dn = p.copy(), p.copy()
         up[i] *= math.exp(h)
         dn[i] *= math.exp(-h)
-        cols.append((_vector(table, stats, obs_bg, up, water) - _vector(table, stats, obs_bg, dn, water)) / (2 * h))
+        cols.append((_vector(table, stats, observed, up, water, extra)
+                     - _vector(table, stats, observed, dn, water, extra)) / (2 * h))
     return np.stack(cols, axis=1)
 
 
@@ -489,7 +718,7 @@ def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) ->
     from scipy.optimize import least_squares
 
     water = spec.water_volume_ml
-    obs_bg = pooled(stats)
+    observed = _observed(stats)
     p0 = _start(spec)
     held = {"camera.exposure_gain": "degenerate with the radiances: the images depend only on exposure_gain x "
                                     "radiance and exposure_gain x ceiling_radiance"}
@@ -514,9 +743,15 @@ def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) ->
         p[free] = np.exp(x)
         return p
 
-    x0 = np.clip(np.log(p0[free]), lo + 1e-9, hi - 1e-9)
-    res = least_squares(lambda x: _vector(table, stats, obs_bg, full(x), water), x0, bounds=(lo, hi),
-                        x_scale=1.0, diff_step=1e-4, method="trf")
+    # the surrogate's error depends (weakly) on where it is read: taken at the start, then again at
+    # the first solution, from which the fit is repeated
+    x = np.clip(np.log(p0[free]), lo + 1e-9, hi - 1e-9)
+    nfev = 0
+    for _ in range(2):
+        extra = surrogate_sigma(table, stats, full(x), water, observed)
+        res = least_squares(lambda x: _vector(table, stats, observed, full(x), water, extra), x, bounds=(lo, hi),
+                            x_scale=1.0, diff_step=1e-4, method="trf")
+        x, nfev = res.x, nfev + res.nfev
     p = full(res.x)
     r = res.fun
     dof = max(len(r) - len(free), 1)
@@ -524,34 +759,36 @@ def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) ->
     J = res.jac
     sig = {k: None for k in PARAMS}
     try:
-        cov = np.linalg.inv(J.T @ J) * max(chi2, 1e-12)
+        cov = np.linalg.inv(J.T @ J) * max(chi2, 1.0)  # inflated where the residuals exceed the sigmas, never shrunk
         for j, i in enumerate(free):
             sig[PARAMS[i]] = float(math.sqrt(max(cov[j, j], 0.0)))  # sigma of log p = relative sigma
     except np.linalg.LinAlgError:
         pass
-    J4 = _jacobian_log(table, stats, obs_bg, p, water)
+    J4 = _jacobian_log(table, stats, observed, p, water, extra)
     _, sv, vt = np.linalg.svd(J4, full_matrices=False)
     nulls = []
     for s, vec in zip(sv, vt):
         if s <= NULL_RTOL * sv[0]:
             vec = vec / vec[np.argmax(np.abs(vec))]
             nulls.append((float(s / sv[0]), {PARAMS[i]: float(c) for i, c in enumerate(vec) if abs(c) > 1e-6}))
-    resid = residuals(predict(table, stats, p, water), stats, obs_bg)
+    resid = residuals(predict(table, stats, p, water), stats, observed, extra)
     return Fit(values=dict(zip(PARAMS, p.tolist())), start=dict(zip(PARAMS, p0.tolist())), sigma_rel=sig,
                fitted=tuple(PARAMS[i] for i in free), held=held, null_directions=nulls,
                singular_values=(sv / sv[0]).tolist(), residuals=resid, chi2_reduced=chi2,
                rms_weighted=float(np.sqrt(np.mean(r ** 2))), table=table, stats=stats,
-               optimizer=f"scipy.optimize.least_squares (trf), {res.nfev} evaluations, status {res.status}: "
+               optimizer=f"scipy.optimize.least_squares (trf), twice, {nfev} evaluations, status {res.status}: "
                          f"{res.message}", scale_bounds=tuple(scale_bounds), water_ml=water)
 
 
 def calibrate(spec: SceneSpec, folder, *, scale_range: float = 3.0, n_nodes: int = 9, width_px: int = 64,
-              height_px: int = 54, spp: int = 16, seed: int = 0, doses=None, log=print) -> Fit:
+              height_px: int = 54, spp: int = 16, seed: int = 0, doses=None, materials=None, log=print) -> Fit:
     """Read the data, render the surrogate, fit. ``scale_range``: the concentration scale is searched
-    in [scene / range, scene x range] (the surrogate's dilution nodes cover it)."""
+    in [scene / range, scene x range] (the surrogate's dilution nodes cover it). ``materials``: a CSV
+    path (:func:`read_materials`) or None (every object as the scene's material, warned about)."""
     if not (math.isfinite(scale_range) and scale_range > 1.0):
         raise SpecError(f"--scale-range = {scale_range} must be a number > 1")
     stats = read_data(folder, doses)
+    mats = None if materials is None else read_materials(materials, stats.objects)
     log(f"calibrate: {len(stats.files)} captures, {len(stats.views)} object-views, doses "
         f"{', '.join(f'{stats.doses_ml[k]:g}' for k in stats.ks)} ml")
     s0 = spec.medium.concentration_scale
@@ -561,7 +798,8 @@ def calibrate(spec: SceneSpec, folder, *, scale_range: float = 3.0, n_nodes: int
     if q_max <= 0:
         q_max = dilution(s0, 60.0, water)  # clean water only: one nominal range, never used by the data
     table = build_table(spec, [(v.object, v.view) for v in stats.views], q_max, n_nodes=n_nodes,
-                        width_px=width_px, height_px=height_px, spp=spp, seed=seed, folder=folder, log=log)
+                        width_px=width_px, height_px=height_px, spp=spp, seed=seed, folder=folder,
+                        materials=mats, log=log)
     return fit(spec, stats, table, bounds)
 
 
@@ -573,8 +811,14 @@ RESID_WARN = 3.0
 
 
 def fit_warnings(f: Fit) -> list:
-    """What the user must know before trusting the fit: stand-in objects, residuals too large."""
+    """What the user must know before trusting the fit: materials not given, stand-in objects,
+    residuals too large."""
     out = []
+    if not f.table.materials_given and f.table.materials:
+        used = sorted({material_label(m) for m in f.table.materials.values()})
+        out.append(f"materials not given (--materials): every object rendered as {', '.join(used)} (the scene's "
+                   "object.material); an object of another material biases its object statistics and, through "
+                   "them, the fitted values")
     if f.table.substituted:
         out.append(f"no mesh for {', '.join(f.table.substituted)} (no {MESH_DIR}/<Object>.obj in the data, no "
                    f"built-in of that name): the scene's object stood in, so their object statistics are a proxy")
@@ -597,12 +841,14 @@ def report_lines(f: Fit) -> list:
     lines = [f"data: {s.folder}: {len(s.files)} captures, {len(s.views)} object-views, doses "
              f"{', '.join(f'{s.doses_ml[k]:g}' for k in s.ks)} ml; {s.saturated_fraction:.2%} of the values saturated",
              f"surrogate: {len(t.q_nodes)} dilution nodes 0..{t.q_nodes[-1]:.4g} x 2 lights per object-view, "
-             f"{t.width_px}x{t.height_px} px, {t.spp} spp, seed {t.seed}, noise off; "
-             "rendered objects: " + ", ".join(f"{o}_{v} -> {Path(sh).name}" for (o, v), sh in sorted(t.shapes.items())),
+             f"{t.width_px}x{t.height_px} px, {t.spp} spp, seeds {t.seed} and {t.seed + 1}, noise off; "
+             "rendered objects: " + ", ".join(f"{o}_{v} -> {Path(sh).name} as {material_label(t.materials.get((o, v), '?'))}"
+                                              for (o, v), sh in sorted(t.shapes.items()))
+             + (" (materials from --materials)" if t.materials_given else " (materials not given: the scene's)"),
              f"fit: {f.optimizer}; concentration_scale searched in [{f.scale_bounds[0]:.4g}, {f.scale_bounds[1]:.4g}]",
              f"reduced chi^2 {f.chi2_reduced:.3g}, rms weighted residual {f.rms_weighted:.3g} (sigmas: "
-             f"{SIGMA_LOG_S0:g} relative on brightness, {SIGMA_DOP:g} on DoP, {SIGMA_RATIO:g} on the ratio, "
-             f"{SIGMA_AOP_DEG:g} deg on AoP)", "",
+             f"{SIGMA_LOG_S0:g} relative on brightness, {SIGMA_LOG_GRADIENT:g} relative on a top/bottom ratio, "
+             f"{SIGMA_DOP:g} on DoP, {SIGMA_RATIO:g} on the turbid/clean ratio, {SIGMA_AOP_DEG:g} deg on AoP)", "",
              f"{'parameter':28s} {'scene':>10s} {'fitted':>10s} {'1-sigma':>9s}  status"]
     for k in PARAMS:
         sg = f.sigma_rel[k]
@@ -619,9 +865,9 @@ def report_lines(f: Fit) -> list:
     for sv, vec in f.null_directions:
         lines.append(f"not identifiable (singular value {sv:.2g}): d log p along "
                      + " ".join(f"{c:+.3f} {k}" for k, c in vec.items()))
-    lines += ["", f"{'statistic':58s} {'observed':>10s} {'twin':>10s} {'resid/sigma':>11s}"]
+    lines += ["", f"{'statistic':58s} {'observed':>10s} {'twin':>10s} {'sigma':>8s} {'resid/sigma':>11s}"]
     for r in f.residuals:
-        lines.append(f"{r.what:58s} {r.observed:>10.5g} {r.predicted:>10.5g} {r.weighted:>11.3f}")
+        lines.append(f"{r.what:58s} {r.observed:>10.5g} {r.predicted:>10.5g} {r.sigma:>8.3g} {r.weighted:>11.3f}")
     return lines + [f"warning: {w}" for w in fit_warnings(f)]
 
 
@@ -645,7 +891,7 @@ def scene_text(f: Fit, scene_path: str | Path, out_path: str | Path, base_name: 
         return f"held at the scene's value: {f.held[key]}"
     lines = ["# Written by `simscatter calibrate`: the scene below (base) with its unknowns fitted to captures.",
              "# Keys not listed here are the base scene's, unchanged (tank, backdrop, ceiling geometry, object).",
-             "# " + f"surrogate seed {f.table.seed}; fit summary:"]
+             "# " + f"surrogate seeds {f.table.seed} and {f.table.seed + 1}; fit summary:"]
     lines += ["#   " + ln if ln else "#" for ln in report_lines(f)]
     lines += ["", f"base = {json.dumps(base)}", f"name = {json.dumps(base_name + '_fitted')}", "",
               "[medium]",

@@ -664,8 +664,13 @@ def export(dataset_dir, target, out_dir) -> None:
 @click.option("--doses", "doses_text",
               help="the doses of captures without a sidecar: 'real' (k x 10 ml, the real dataset's names), "
                    "K=ML pairs (1=10,2=20) or a CSV file with columns k,dose_ml; sidecars' doses win")
+@click.option("--materials", "materials_csv", type=click.Path(dir_okay=False),
+              help="each object's material: a CSV object,material (a preset or a material TOML), or the objects.csv "
+                   "a sweep's --objects folder holds; every object of the data must be listed. Without it every "
+                   "object is rendered as the scene's object.material (warned about)")
 @bad_input_is_exit_2
-def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed, scale_range, doses_text) -> None:
+def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed, scale_range, doses_text,
+              materials_csv) -> None:
     """Fit concentration_scale and the radiances to captures (the exposure gain is held: the images fix
     only gain x radiance); write a scene file."""
     from . import calibrate as cal
@@ -681,12 +686,14 @@ def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed,
     if out.is_dir():
         raise SpecError(f"--out {out_path} is a folder; name the scene file to write (e.g. fitted.toml)")
     doses = cal.parse_doses(doses_text)
-    cal.read_data(real_dir, doses)  # bad input fails here, before any rendering
+    stats = cal.read_data(real_dir, doses)  # bad input fails here, before any rendering
+    if materials_csv is not None:
+        cal.read_materials(materials_csv, stats.objects)
     if not out.parent.exists():
         raise SpecError(f"--out {out_path}: folder {out.parent} does not exist")
     check_writable(out.parent)
     f = cal.calibrate(spec, real_dir, scale_range=scale_range, n_nodes=n_nodes, width_px=width, height_px=height,
-                      spp=spp, seed=seed, doses=doses, log=lambda m: click.echo(m, err=True))
+                      spp=spp, seed=seed, doses=doses, materials=materials_csv, log=lambda m: click.echo(m, err=True))
     for line in cal.report_lines(f):
         click.echo(line)
     for w in cal.fit_warnings(f):

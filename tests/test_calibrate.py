@@ -1,8 +1,10 @@
 """simscatter calibrate: recovery of hidden rig constants from synthetic "real" captures, bad input."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
+import math
 import tomllib
 
 import numpy as np
@@ -24,41 +26,73 @@ DATA_SEED = 7        # not the surrogate's seed (0): the data's noise is its own
 TOL = 0.05
 
 
+#: the "real" objects: (shape, material, name); the "scan" is a seeded procedural figurine (a mesh file
+#: in MuS-Polar3D_3D/, as a sweep writes it) of glazed ceramic, the scene's object material being resin
+OBJECTS = (("sphere", "resin", "Sphere"), ("procedural:sculpture:7", "glazed_ceramic", "Scan"))
+
+
 @pytest.fixture(scope="module")
 def real(tmp_path_factory, default_scene):
-    """A sphere, front view, 0-60 ml, rendered with the hidden constants and sensor noise on, written in
-    the MuS-Polar3D layout without sidecars (which would hold the hidden scene), as a real capture."""
+    """A resin sphere and a glazed "scan", front view, 0-60 ml, rendered with the hidden constants and
+    sensor noise on, written in the MuS-Polar3D layout without sidecars (which would hold the hidden
+    scene), as a real capture; the scan's mesh in MuS-Polar3D_3D/ as a sweep writes it."""
+    from simscatter import procedural
     from simscatter.capture import capture
     from simscatter.config import load_scene
     from simscatter.materials import load_material
     from simscatter.writers.mus_polar3d import write_sample
 
     out = tmp_path_factory.mktemp("real")
-    spec = load_scene(default_scene).with_overrides({"render.width_px": W, "render.height_px": H, "render.spp": DATA_SPP,
-                                             "object.shape": "sphere", "camera.noise": "sensor", **HIDDEN})
-    assert spec.camera.noise == "sensor"
-    mat = load_material(spec.object.material)
-    ref = None
-    for d in DOSES_ML:
-        k = int(round(d / cal.DOSE_STEP_ML))  # real names: k = dose / 10 ml
-        if d == 0:
-            cap, _ = capture(spec, mat, "front", 0.0, k=0, seed=DATA_SEED, with_clean=False)
-            ref = cap
-        else:
-            cap, _ = capture(spec, mat, "front", d, k=k, seed=DATA_SEED, clean=ref)
-        write_sample(out, cap)
+    (out / cal.MESH_DIR).mkdir()
+    for shape, material, name in OBJECTS:
+        if shape.startswith("procedural:"):
+            _, gen, seed = shape.split(":")
+            procedural.generate(gen, int(seed)).mesh.export(out / cal.MESH_DIR / f"{name}.obj")
+            shape = str(out / cal.MESH_DIR / f"{name}.obj")
+        spec = load_scene(default_scene).with_overrides({
+            "render.width_px": W, "render.height_px": H, "render.spp": DATA_SPP, "object.shape": shape,
+            "object.material": material, "camera.noise": "sensor", **HIDDEN})
+        assert spec.camera.noise == "sensor"
+        mat = load_material(material)
+        ref = None
+        for d in DOSES_ML:
+            k = int(round(d / cal.DOSE_STEP_ML))  # real names: k = dose / 10 ml
+            if d == 0:
+                cap, _ = capture(spec, mat, "front", 0.0, k=0, seed=DATA_SEED, label=name, with_clean=False)
+                ref = cap
+            else:
+                cap, _ = capture(spec, mat, "front", d, k=k, seed=DATA_SEED, label=name, clean=ref)
+            write_sample(out, cap)
     for p in (out / cal.MAT_DIR).glob("*.json"):
         p.unlink()
+    (out / "materials.csv").write_text("object,material\n" + "".join(f"{n},{m}\n" for _, m, n in OBJECTS))
     return out
 
 
-def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path, default_scene):
-    fitted = tmp_path / "fitted.toml"
-    r = subprocess.run(EXE + ["--real", str(real), "--scene", str(default_scene), "--out", str(fitted), "--nodes", "6",
+def _calibrate(real, out, scene, *extra):
+    """calibrate on the fixture's set at the tests' surrogate settings; (completed process, reduced chi^2)."""
+    r = subprocess.run(EXE + ["--real", str(real), "--scene", str(scene), "--out", str(out), "--nodes", "6",
                               "--width", str(W), "--height", str(H), "--spp", "64", "--scale-range", "2",
-                              "--doses", "real"],
-                       capture_output=True, text=True, cwd=tmp_path)
+                              "--doses", "real", *extra], capture_output=True, text=True, cwd=out.parent)
     assert r.returncode == 0, r.stderr[-2000:]
+    return r, float(re.search(r"reduced chi\^2 ([0-9.eE+-]+)", r.stdout).group(1))
+
+
+@pytest.fixture(scope="module")
+def fitted_with_materials(real, tmp_path_factory, default_scene):
+    out = tmp_path_factory.mktemp("fit") / "fitted.toml"
+    r, chi2 = _calibrate(real, out, default_scene, "--materials", str(real / "materials.csv"))
+    return out, r, chi2
+
+
+@pytest.mark.slow
+def test_calibrate_recovers_the_hidden_constants_within_5_percent(fitted_with_materials, default_scene):
+    """Both radiances and the concentration recovered with a glazed object among the objects, every
+    object rendered as what --materials says; the report says what each was rendered as."""
+    fitted, r, chi2 = fitted_with_materials
+    assert "Scan_front -> Scan.obj as glazed_ceramic" in r.stdout and "Sphere_front -> sphere as resin" in r.stdout
+    assert "(materials from --materials)" in r.stdout and "materials not given" not in r.stdout + r.stderr
+    assert chi2 < cal.CHI2_WARN
     doc = tomllib.loads(fitted.read_text())
     scale = doc["medium"]["concentration_scale"]
     gain = doc["camera"]["exposure_gain"]
@@ -85,12 +119,31 @@ def test_calibrate_recovers_the_hidden_constants_within_5_percent(real, tmp_path
     # where each value came from, and the file is a scene that loads with the fitted values
     text = fitted.read_text()
     assert "concentration_scale = " in text and "# fitted by `simscatter calibrate`" in text
-    assert "held at the scene's value" in text and "surrogate seed 0" in text
+    assert "held at the scene's value" in text and "surrogate seeds 0 and 1" in text
     spec = load_scene(fitted)
     assert spec.medium.concentration_scale == pytest.approx(scale)
     assert spec.tank == load_scene(default_scene).tank  # the rest is the base scene's
     assert all(np.isfinite([scale, g_env, g_panel]))
     assert "nan" not in text.lower().replace("name", "")
+    # the reported 1-sigma: within 3 sigma of the truth (the data's own Monte Carlo noise, at 144 spp on
+    # a glossy object of ~100 pixels, is not in the sigmas)
+    sig = {k: float(re.search(re.escape(key) + r"\s+\S+\s+\S+\s+([0-9.]+)%", r.stdout).group(1)) / 100
+           for k, key in (("concentration_scale", "medium.concentration_scale"),
+                          ("exposure_gain x radiance", "lighting.radiance"),
+                          ("exposure_gain x ceiling_radiance", "lighting.ceiling_radiance"))}
+    for k, e in errs.items():
+        assert abs(math.log1p(e)) <= 3 * sig[k], f"{k}: {100 * e:+.1f}% against a 1-sigma of {100 * sig[k]:.1f}%"
+
+
+@pytest.mark.slow
+def test_without_materials_every_object_is_the_scenes_material_said_and_the_fit_is_worse(
+        real, fitted_with_materials, tmp_path, default_scene):
+    r, chi2 = _calibrate(real, tmp_path / "fitted.toml", default_scene)
+    assert "Scan_front -> Scan.obj as resin" in r.stdout and "(materials not given: the scene's)" in r.stdout
+    assert "simscatter: warning: materials not given (--materials): every object rendered as resin" in r.stderr
+    _, _, chi2_given = fitted_with_materials
+    print(f"reduced chi^2: {chi2:.3g} without --materials, {chi2_given:.3g} with")
+    assert chi2 > 1.5 * chi2_given
 
 
 def test_data_statistics_follow_the_dose(real):
@@ -184,7 +237,7 @@ def test_the_datas_own_mesh_is_used_and_stand_ins_and_bad_fits_are_warned_about(
     assert cal.shape_for(spec, "Scan", tmp_path) == (str((tmp_path / cal.MESH_DIR / "Scan.obj").resolve()), False)
     assert cal.shape_for(spec, "Sphere", tmp_path) == ("sphere", False)
     assert cal.shape_for(spec, "Teapot", tmp_path) == (spec.object.shape, True)
-    table = cal.Table(q_nodes=np.zeros(4), bg={}, obj={}, shapes={}, width_px=8, height_px=8, spp=1, seed=0)
+    table = cal.Table(q_nodes=np.zeros(4), lin={}, shapes={}, width_px=8, height_px=8, spp=1, seed=0)
     good = [cal.Residual("background S0, 10 ml", 1.0, 1.01, 0.8), cal.Residual("ratio", 0.5, 0.5, -1.2)]
     f = cal.Fit(values={}, start={}, sigma_rel={}, fitted=(), held={}, null_directions=[], singular_values=[],
                 residuals=good, chi2_reduced=1.1, rms_weighted=1.0, table=table, stats=None, optimizer="",
@@ -195,3 +248,36 @@ def test_the_datas_own_mesh_is_used_and_stand_ins_and_bad_fits_are_warned_about(
     w = cal.fit_warnings(bad)
     assert len(w) == 2 and "Teapot" in w[0] and "stood in" in w[0]
     assert "reduced chi^2 15" in w[1] and "1 statistics beyond 3 sigma" in w[1] and "Teapot_front, +7.5" in w[1]
+    # every object rendered as the scene's material without --materials: said, with what was used
+    guessed = dataclasses.replace(f, table=dataclasses.replace(table, materials={("Teapot", "front"): "resin"}))
+    w = cal.fit_warnings(guessed)
+    assert len(w) == 1 and "materials not given (--materials)" in w[0] and "as resin" in w[0]
+    given = dataclasses.replace(guessed.table, materials_given=True)
+    assert cal.fit_warnings(dataclasses.replace(f, table=given)) == []
+
+
+def test_materials_csv_names_each_objects_material_and_refuses_what_it_cannot_say(tmp_path):
+    """--materials: object,material, or a sweep's objects.csv (file,material[,name][,split]); an object
+    of the data it does not list, an unknown material, a malformed file: SpecError (bad input)."""
+    from simscatter.config import SpecError
+    (tmp_path / "m.csv").write_text("object,material\nSphere,resin\nScan,glazed_ceramic\nOther,resin\n")
+    assert cal.read_materials(tmp_path / "m.csv", ["Scan", "Sphere"]) == {"Scan": "glazed_ceramic", "Sphere": "resin"}
+    # the folder a sweep's --objects reads: names from `name`, else the file's stem, made CamelCase as the sweep does
+    (tmp_path / "glaze.toml").write_text((cal.Path(__file__).parent.parent / "materials" / "glazed_ceramic.toml").read_text())
+    (tmp_path / "objects.csv").write_text("file,material,name,split\nscan.obj,glaze.toml,,train\nball.obj,resin,Sphere,\n")
+    got = cal.read_materials(tmp_path / "objects.csv", ["Scan", "Sphere"])
+    assert got == {"Scan": str((tmp_path / "glaze.toml").resolve()), "Sphere": "resin"}
+    assert cal.material_label(got["Scan"]) == "glaze.toml"
+    bad = {"unknown material": ("object,material\nSphere,resin\nScan,porcelain\n", "unknown material 'porcelain'"),
+           "object missing": ("object,material\nSphere,resin\n", "no material for Scan"),
+           "wrong columns": ("name,kind\nSphere,resin\n", "columns must be object,material"),
+           "ragged row": ("object,material\nSphere,resin,extra\nScan,resin\n", "more or fewer fields"),
+           "empty material": ("object,material\nSphere,\nScan,resin\n", "no material for Sphere"),
+           "two materials": ("object,material\nSphere,resin\nSphere,glazed_ceramic\nScan,resin\n", "two materials"),
+           "empty file": ("", "columns must be")}
+    for what, (text, msg) in bad.items():
+        (tmp_path / "bad.csv").write_text(text)
+        with pytest.raises(SpecError, match=msg):
+            cal.read_materials(tmp_path / "bad.csv", ["Scan", "Sphere"])
+    with pytest.raises(SpecError, match="--materials"):
+        cal.read_materials(tmp_path / "none.csv", ["Sphere"])
