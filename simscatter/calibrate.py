@@ -305,9 +305,10 @@ def read_materials(path: str | Path, objects) -> dict:
             rows = list(csv.DictReader(fh))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise SpecError(f"--materials {path}: {getattr(exc, 'strerror', None) or exc}") from None
-    cols = {c.strip() for c in (rows[0].keys() if rows else []) if c is not None}
     if any(None in r or None in r.values() for r in rows):
         raise SpecError(f"--materials {path}: a row has more or fewer fields than the header ({MATERIALS_COLUMNS})")
+    rows = [{k.strip(): v for k, v in r.items()} for r in rows]
+    cols = set(rows[0]) if rows else set()
     if cols == {"object", "material"}:
         named = [((r.get("object") or "").strip(), r) for r in rows]
     elif {"file", "material"} <= cols <= {"file", "material", "name", "split"}:

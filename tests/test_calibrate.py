@@ -180,6 +180,14 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, real, default
     scipy.io.savemat(nokey / "Ball_front_1.mat", {"images": np.zeros((12, 12, 4), np.float32)})
     cases["missing key"] = (["--real", str(tmp_path / "nokey")] + base, "missing key 'CleanWater'")
     cases["out is a folder"] = (["--real", str(real), "--scene", str(default_scene), "--out", str(tmp_path)], "--out")
+    good = ["--real", str(real), "--doses", "real"] + base
+    for what, text, msg in (("unknown material", "object,material\nSphere,resin\nScan,porcelain\n", "unknown material 'porcelain'"),
+                            ("object missing from --materials", "object,material\nSphere,resin\n", "no material for Scan"),
+                            ("malformed --materials", "Sphere;resin\nScan;glazed_ceramic\n", "columns must be object,material")):
+        csv_path = tmp_path / f"{what.replace(' ', '_')}.csv"
+        csv_path.write_text(text)
+        cases[what] = (good + ["--materials", str(csv_path)], msg)
+    cases["--materials not a file"] = (good + ["--materials", str(tmp_path / "nope.csv")], "--materials")
     for what, (args, msg) in cases.items():
         r = _run(args, tmp_path)
         assert r.returncode == 2, (what, r.stderr)
@@ -260,7 +268,7 @@ def test_materials_csv_names_each_objects_material_and_refuses_what_it_cannot_sa
     """--materials: object,material, or a sweep's objects.csv (file,material[,name][,split]); an object
     of the data it does not list, an unknown material, a malformed file: SpecError (bad input)."""
     from simscatter.config import SpecError
-    (tmp_path / "m.csv").write_text("object,material\nSphere,resin\nScan,glazed_ceramic\nOther,resin\n")
+    (tmp_path / "m.csv").write_text("object, material\nSphere,resin\nScan, glazed_ceramic\nOther,resin\n")
     assert cal.read_materials(tmp_path / "m.csv", ["Scan", "Sphere"]) == {"Scan": "glazed_ceramic", "Sphere": "resin"}
     # the folder a sweep's --objects reads: names from `name`, else the file's stem, made CamelCase as the sweep does
     (tmp_path / "glaze.toml").write_text((cal.Path(__file__).parent.parent / "materials" / "glazed_ceramic.toml").read_text())
