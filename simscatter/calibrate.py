@@ -15,9 +15,12 @@ S1 = I0 - I90, S2 = I45 - I135 of the four angle images) and what follows from t
 - per object-view and dose k >= 1: the turbid-to-clean ratio of the mean S0 over the object pixels.
 
 The object pixels are the mask eroded by ``OBJECT_EROSION`` of the width: the edge pixels mix object
-and backdrop in proportions that depend on the resolution (and a denoiser blurs them); on the
-eroded mask a small scanned object's statistics at the surrogate's 64x54 and the data's 96x80 agree
-within 0.1-0.6 % (converged renders), where the full mask's clean S0 differ by 1-1.5 %.
+and backdrop in proportions that depend on the resolution, and a denoiser blurs them into the
+backdrop. For a glazed figurine covering 8-9 % of the frame, converged renders at the surrogate's
+64x54 and the data's 96x80 differ by 0.3-0.6 % in the clean mean S0 and by 0.8-0.9 % in the 60 ml
+turbid-to-clean ratio over the full mask, by 0.1-0.4 % and 0.3-0.6 % over the eroded one; a
+denoised 16 spp capture's full-mask clean S0 is 2.3 % below the converged one, its eroded one 0.3 %
+above.
 
 Why the gradients: both lights brighten the veil, and the object, with the dose; only the ceiling
 panel polarizes the veil (its DoP) and lights the scene from above, so the backdrop's and the
