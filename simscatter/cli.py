@@ -658,7 +658,8 @@ def export(dataset_dir, target, out_dir) -> None:
 @click.option("--width", type=int, default=64, show_default=True, help="surrogate render width [px]")
 @click.option("--height", type=int, default=54, show_default=True, help="surrogate render height [px]")
 @click.option("--spp", type=int, default=16, show_default=True, help="surrogate samples per pixel")
-@click.option("--seed", type=int, default=0, show_default=True, help="surrogate render seed (in the output)")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="surrogate render seeds: this one and the next (their difference is its error; in the output)")
 @click.option("--scale-range", type=float, default=3.0, show_default=True,
               help="search concentration_scale within [scene / r, scene x r]")
 @click.option("--doses", "doses_text",
@@ -680,8 +681,8 @@ def calibrate(real_dir, scene_path, out_path, n_nodes, width, height, spp, seed,
     spec = unbiased(load_scene(scene_path), "calibrate")
     for n, v in (("--nodes", n_nodes), ("--width", width), ("--height", height), ("--spp", spp)):
         _positive_int(n, v)
-    if not 0 <= seed < 2**31:
-        raise SpecError(f"--seed = {seed} must be in [0, 2^31)")
+    if not 0 <= seed < 2**31 - 1:
+        raise SpecError(f"--seed = {seed} must be in [0, 2^31 - 1) (the surrogate renders with it and the next)")
     out = Path(out_path)
     if out.is_dir():
         raise SpecError(f"--out {out_path} is a folder; name the scene file to write (e.g. fitted.toml)")
