@@ -34,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python -m simscatter.bench --quality
 	$(BIN)/python -m simscatter.bench --pretrain
 	$(BIN)/python -m simscatter.bench --object-view
+	$(BIN)/python -m simscatter.bench --calibration
 
 # The learning benchmark (BENCHMARKS.md "Learning"): renders its data, trains and scores the baseline U-Net,
 # ~70 min on 2 cores; rerun to resume

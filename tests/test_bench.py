@@ -60,3 +60,16 @@ def test_object_view_bench_reports_every_stage_and_a_total_that_holds_them(capsy
     write_s = float(re.search(r"\| write \(7 samples; CPU s\) \| ([0-9.]+) \(", out).group(1))
     total_s = float(re.search(r"\| \*\*total \(CPU s\)\*\* \| \*\*([0-9.]+) \(", out).group(1))
     assert abs(sum(map(float, rows.values())) + write_s - total_s) < 0.2   # the stages add up to the total
+
+
+@pytest.mark.slow
+def test_calibration_bench_fits_a_hidden_set_and_reports_each_constant(capsys, variant):
+    from simscatter.bench.calibration import SETS
+    from simscatter.bench.cli import main
+    main(["--calibration", "--quick", "--quick-width", "32", "--quick-height", "27"])
+    out = capsys.readouterr().out
+    rows = re.findall(r"^\| A \| (\S+) \| ([0-9.]+) \| ([0-9.]+) \| ([+-][0-9.]+) \| ([0-9.]+) \| (yes|no) \|", out, re.M)
+    assert [r[0] for r in rows] == list(SETS["A"])
+    for key, hidden, fitted, err, sig, _ in rows:
+        assert float(hidden) == SETS["A"][key] and abs(100 * (float(fitted) / float(hidden) - 1) - float(err)) < 0.2
+        assert abs(float(err)) < 50 and float(sig) > 0   # a tiny surrogate: near, not within 5%

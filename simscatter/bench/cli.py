@@ -424,6 +424,8 @@ def parser() -> ArgumentParser:
     ap.add_argument("--record", action="store_true",
                     help="--quality: write render/data/quality.json and denoise_bias.json (what later sidecars quote); "
                          "--quality-reference: write the windows into render/data/")
+    ap.add_argument("--calibration", action="store_true",
+                    help="calibrate on three twin-made sets with hidden constants (a sphere and a glazed sculpture)")
     ap.add_argument("--object-view", action="store_true",
                     help="one full-size object-view of the default rig (clean + 10-60 ml), stage by stage")
     ap.add_argument("--pretrain", action="store_true",
@@ -434,7 +436,7 @@ def parser() -> ArgumentParser:
                          "about 70-90 min on 2 cores)")
     ap.add_argument("--out", help="--learn: the folder for its data, weights and reports (rerun to resume); "
                                   "--quality-reference without --record: the folder for the windows' npz")
-    ap.add_argument("--quick", action="store_true", help="--learn, --object-view: a tiny run (the tests')")
+    ap.add_argument("--quick", action="store_true", help="--learn, --object-view, --calibration: a tiny run (the tests')")
     ap.add_argument("--quick-width", type=int, default=64)
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
@@ -452,7 +454,7 @@ def main(argv=None) -> int:
         raise SpecError("--learn needs --out DIR (its data, weights and reports)")
     modes = {"sweep": lambda: _sweep_bench, "integrator": lambda: _integrator_bench, "series": lambda: _series_bench,
              "quality_reference": lambda: _import("quality").render_references, "quality": lambda: _import("quality").run,
-             "object_view": lambda: _import("object_view").run, "pretrain": lambda: _import("pretrain").run, "learn": lambda: _import("learn").run}
+             "object_view": lambda: _import("object_view").run, "calibration": lambda: _import("calibration").run, "pretrain": lambda: _import("pretrain").run, "learn": lambda: _import("learn").run}
     for flag, fn in modes.items():   # the first mode asked for
         if getattr(args, flag):
             fn()(args)
