@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-fast bench bench-learn gpu-check docs clean
+.PHONY: install demo test test-fast bench bench-learn bench-table3 gpu-check docs clean
 
 install: $(STAMP)
 
@@ -38,6 +38,11 @@ bench: $(STAMP)
 # ~70 min on 2 cores; rerun to resume
 bench-learn: $(STAMP)
 	$(BIN)/python -m simscatter.bench --learn --out out/bench-learn
+
+# Table III's raw scores and DCP / Retinex margins against the rig's assumptions, one at a time
+# (BENCHMARKS.md "Table III: what moves the margins"); ~MIN min on 2 cores; rerun to resume
+bench-table3: $(STAMP)
+	$(BIN)/python -m simscatter.bench --table3-sensitivity --out out/bench-table3
 
 # One prepared check of the chosen variant (CUDA on a GPU, else LLVM; SIMSCATTER_VARIANT overrides): the
 # integrator's tests, region means against stored LLVM values, no recompile on a second capture, the

@@ -8,6 +8,8 @@ prepared GPU check (``python -m simscatter.bench.gpu_check``, ``make gpu-check``
   renders those windows;
 - :mod:`.pretrain`: pretraining throughput, full frames against crops;
 - :mod:`.learn`: the learning benchmark (render, train and score the baseline U-Net);
+- :mod:`.table3_sensitivity`: Table III's raw scores and DCP / Retinex margins against the rig's
+  assumptions, one at a time;
 - :mod:`.gpu_check`: the prepared check of a GPU variant.
 
 Nothing here writes into the package's data (``simscatter/render/data``) unless asked with

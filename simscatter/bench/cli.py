@@ -430,9 +430,19 @@ def parser() -> ArgumentParser:
     ap.add_argument("--learn", action="store_true",
                     help="the learning benchmark instead: render, train and score the baseline U-Net (needs --out; "
                          "about 70-90 min on 2 cores)")
+    ap.add_argument("--table3-sensitivity", action="store_true",
+                    help="Table III's raw scores and DCP / Retinex margins against the rig's assumptions, one at a "
+                         "time (textured objects, dataset preset, 160x134; ~1 min per setting on 2 cores)")
+    ap.add_argument("--sensitivity-params",
+                    help="--table3-sensitivity: the parameters moved, comma-separated (default: all of "
+                         "ambient_share, backdrop, exposure, particle, phase, texture, size, frame)")
+    ap.add_argument("--match-raw", action="store_true",
+                    help="--table3-sensitivity: also refit medium.concentration_scale per setting to the paper's raw "
+                         "PSNR and give the margins there (a few sweeps more per setting)")
     ap.add_argument("--out", help="--learn: the folder for its data, weights and reports (rerun to resume); "
-                                  "--quality-reference without --record: the folder for the windows' npz")
-    ap.add_argument("--quick", action="store_true", help="--learn: a tiny run (the tests')")
+                                  "--quality-reference without --record: the folder for the windows' npz; "
+                                  "--table3-sensitivity: keep the sweeps and the table there (rerun to resume)")
+    ap.add_argument("--quick", action="store_true", help="--learn, --table3-sensitivity: a tiny run (the tests')")
     ap.add_argument("--quick-width", type=int, default=64)
     ap.add_argument("--quick-height", type=int, default=54)
     ap.add_argument("--quick-spp", type=int, default=16)
@@ -450,7 +460,8 @@ def main(argv=None) -> int:
         raise SpecError("--learn needs --out DIR (its data, weights and reports)")
     modes = {"sweep": lambda: _sweep_bench, "integrator": lambda: _integrator_bench, "series": lambda: _series_bench,
              "quality_reference": lambda: _import("quality").render_references, "quality": lambda: _import("quality").run,
-             "pretrain": lambda: _import("pretrain").run, "learn": lambda: _import("learn").run}
+             "pretrain": lambda: _import("pretrain").run, "learn": lambda: _import("learn").run,
+             "table3_sensitivity": lambda: _import("table3_sensitivity").run}
     for flag, fn in modes.items():   # the first mode asked for
         if getattr(args, flag):
             fn()(args)
