@@ -17,9 +17,9 @@ the paper does not publish. This benchmark moves them one at a time from the def
 - ``phase``: ``medium.phase`` (``hg``: Henyey-Greenstein with the Mie g, unpolarized);
 - ``texture``: ``object.texture`` (the paper's LBP levels, :mod:`simscatter.texture`);
 - ``size``: ``object.size_m``;
-- ``frame``: the frame scored, two and four times the default's width and height. DCP's patch (15 px) and guided
-  filter (30 px) are fixed in pixels while Retinex's scales are fixed in frame widths
-  (:mod:`simscatter.descatter.methods`), so the frame's size moves DCP by itself.
+- ``frame``: the frame scored: 320 x 268, 640 x 536 and the dataset's 1224 x 1024. DCP's patch
+  (15 px) and guided filter (30 px) are fixed in pixels while Retinex's scales are fixed in frame
+  widths (:mod:`simscatter.descatter.methods`), so the frame's size moves DCP by itself.
 
 Each setting is a sweep (:mod:`simscatter.sweep`, in this process) of two textured objects (the vase
 as resin, a procedural sculpture as glazed ceramic), front view, the ``dataset`` quality preset, then
@@ -64,7 +64,7 @@ PARAMS = {
     "phase": ("medium.phase", ("hg",)),
     "texture": ("object.texture", ("dull", "rich")),
     "size": ("object.size_m", (0.08, 0.16)),
-    "frame": ("render.width_px x render.height_px", ("320x268", "640x536")),
+    "frame": ("render.width_px x render.height_px", ("320x268", "640x536", "1224x1024")),
 }
 
 
@@ -201,6 +201,19 @@ def score(dataset: Path) -> dict:
     return {r.method: (r.psnr_db, r.ssim) for r in rows}
 
 
+def mask_fractions(dataset: Path) -> dict:
+    """{object: share of the frame its mask covers} in its first turbid sample: the paper's
+    effective pixel ratio R_eff (its Data Analysis: 0.05-0.25 over the dataset)."""
+    import scipy.io
+    from ..descatter.evaluate import sample_paths
+    out = {}
+    for p in sample_paths(dataset):
+        obj = p.stem.rsplit("_", 2)[0]
+        if obj not in out:
+            out[obj] = float(np.asarray(scipy.io.loadmat(p, variable_names=["mask"])["mask"], bool).mean())
+    return out
+
+
 def sweep(folder: Path, overrides: dict) -> float:
     """The setting's sweep into ``folder`` (resumed if there); seconds."""
     from ..sweep.executors import InProcess
@@ -303,10 +316,12 @@ def run(args) -> list:
             setting = {**base_overrides(cfg), **ovr}  # a setting's keys win
             seconds = sweep(root / key, setting)
             m = margins(score(root / key))
+            cover = mask_fractions(root / key)
             log(f"  {key}: {seconds:.0f} s, raw {m['raw_psnr_db']:.2f} dB, DCP {m['dcp_margin_db']:+.2f}, "
-                f"Retinex {m['retinex_margin_db']:+.2f}")
+                f"Retinex {m['retinex_margin_db']:+.2f}; mask share of the frame "
+                + ", ".join(f"{o} {v:.3f}" for o, v in cover.items()))
             rows.append((label, m))
-            rec = {"key": key, "label": label, "overrides": ovr, "seconds": seconds, **m}
+            rec = {"key": key, "label": label, "overrides": ovr, "seconds": seconds, **m, "mask_fraction": cover}
             if args.match_raw:
                 scale0 = ovr.get("medium.concentration_scale", spec.medium.concentration_scale)
                 scale, mm, n = match_raw(root, key, setting, scale0, m["raw_psnr_db"], target_db)
