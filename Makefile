@@ -40,9 +40,10 @@ bench-learn: $(STAMP)
 	$(BIN)/python -m simscatter.bench --learn --out out/bench-learn
 
 # Table III's raw scores and DCP / Retinex margins against the rig's assumptions, one at a time
-# (BENCHMARKS.md "Table III: what moves the margins"); ~MIN min on 2 cores; rerun to resume
+# (BENCHMARKS.md "Table III: what moves the margins"); ~40 min on 2 shared cores, 26 of them the
+# 1224x1024 frame; rerun to resume
 bench-table3: $(STAMP)
-	$(BIN)/python -m simscatter.bench --table3-sensitivity --out out/bench-table3
+	$(BIN)/python -m simscatter.bench --table3-sensitivity --match-raw --out out/bench-table3
 
 # One prepared check of the chosen variant (CUDA on a GPU, else LLVM; SIMSCATTER_VARIANT overrides): the
 # integrator's tests, region means against stored LLVM values, no recompile on a second capture, the
