@@ -8,8 +8,6 @@ its sidecars are removed and it is fitted with ``--doses real`` and ``--material
 """
 from __future__ import annotations
 
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -21,47 +19,43 @@ SCAN = "procedural:sculpture:7"
 DATA_SEED = 11
 
 
-def _hidden_scene(path: Path, base: Path, hidden: dict) -> None:
-    tables = {}
-    for key, v in hidden.items():
-        sec, name = key.split(".")
-        tables.setdefault(sec, []).append(f"{name} = {v!r}")
-    tables.setdefault("camera", []).append('noise = "sensor"')
-    path.write_text(f'base = "{base}"\nname = "hidden"\n' + "".join(
-        f"[{sec}]\n" + "\n".join(lines) + "\n" for sec, lines in tables.items()))
+def _sweep(out: Path, hidden: dict, quick: bool, quick_px: tuple) -> None:
+    """One "real" set: the sweep of the sphere and the sculpture with the constants hidden, sidecars removed."""
+    from .._paths import data_dir
+    from ..sweep.executors import InProcess
+    from ..sweep.plan import ObjectEntry, plan_sweep
+    from ..sweep.run import run_plan
+    size = ({"render.width_px": quick_px[0], "render.height_px": quick_px[1], "render.spp": 4} if quick
+            else {"render.width_px": 96, "render.height_px": 80, "render.quality": "dataset"})
+    overrides = dict(hidden, **size, **{"camera.noise": "sensor", "medium.dose_levels_ml": [0.0, 20.0, 40.0, 60.0]})
+    objects = [ObjectEntry("Sphere", "sphere", "resin"), ObjectEntry("Scan", SCAN, "glazed_ceramic")]
+    plan = plan_sweep(str(data_dir("scenes") / "mus_polar3d.toml"), objects, views=["front", "left"],
+                      base_overrides=overrides, global_seed=DATA_SEED)
+    summary = run_plan(plan, out, InProcess(), progress=False)
+    if summary.failed:
+        raise RuntimeError(f"{summary.failed} of {summary.total} samples failed: see {out / 'manifest.csv'}")
+    for p in (out / "MuS-Polar3D_Mat").glob("*.json"):
+        p.unlink()   # as real captures: no sidecars
 
 
 def run(args) -> list:
-    from .._paths import data_dir
     from .. import calibrate as cal
+    from .._paths import data_dir
     from ..config import load_scene, unbiased
-    from ..shapes import resolve
-    base = data_dir("scenes") / "mus_polar3d.toml"
-    size = (["--width", str(args.quick_width), "--height", str(args.quick_height), "--spp", "4"] if args.quick
-            else ["--width", "96", "--height", "80", "--quality", "dataset"])
     names = ["A"] if args.quick else list(SETS)
     rows = []
+    spec = unbiased(load_scene(data_dir("scenes") / "mus_polar3d.toml"), "calibrate")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        scan = tmp / "Scan.obj"
-        resolve(SCAN)[0].export(scan)
         (tmp / "materials.csv").write_text("object,material\nSphere,resin\nScan,glazed_ceramic\n")
-        spec = unbiased(load_scene(base), "calibrate")
         for name in names:
             hidden, data = SETS[name], tmp / f"real_{name}"
-            _hidden_scene(tmp / f"hidden_{name}.toml", base, hidden)
-            subprocess.run([sys.executable, "-m", "simscatter.cli", "sweep", "--scene", str(tmp / f"hidden_{name}.toml"),
-                            "--objects", f"sphere:resin:Sphere,{scan}:glazed_ceramic:Scan", "--views", "front,left",
-                            "--doses", "0,20,40,60", "--seed", str(DATA_SEED), "--out", str(data), *size],
-                           check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            for p in (data / "MuS-Polar3D_Mat").glob("*.json"):
-                p.unlink()   # as real captures: no sidecars
+            _sweep(data, hidden, args.quick, (args.quick_width, args.quick_height))
             kw = dict(n_nodes=4, width_px=24, height_px=20, spp=4) if args.quick else {}
             f = cal.calibrate(spec, data, doses="real", materials=tmp / "materials.csv", log=lambda m: None, **kw)
             for key, true in hidden.items():
-                err = 100.0 * (f.values[key] / true - 1.0)
-                sig = 100.0 * f.sigma_rel[key]
-                rows.append((name, key, true, f.values[key], err, sig, f.chi2_reduced))
+                rows.append((name, key, true, f.values[key], 100.0 * (f.values[key] / true - 1.0),
+                             100.0 * f.sigma_rel[key], f.chi2_reduced))
     print("| set | parameter | hidden | fitted | error % | 1-sigma % | within 1-sigma | reduced chi^2 |\n"
           "|---|---|---|---|---|---|---|---|")
     for name, key, true, got, err, sig, chi2 in rows:
