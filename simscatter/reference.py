@@ -10,8 +10,8 @@ its own render (docs/dose-series.md). Stored: S0..S3 before the sensor model, pe
 the object mask of the window (traced ground truth), and how it was made.
 
 ``python -m simscatter.bench --quality-reference --record`` renders them (:mod:`simscatter.bench.references`;
-15-17 CPU minutes per window at the shipped 2 x 10,000 spp); ``render/data/reference_<window>.npz`` ship
-with the package.
+the doses of :data:`DOSE_SPP_PER_HALF`, about 65 CPU minutes per window); ``render/data/reference_<window>.npz``
+ship with the package, each dose's depth and seeds in its ``meta["doses"]``.
 """
 from __future__ import annotations
 
@@ -26,8 +26,12 @@ import numpy as np
 WINDOW_W_PX, WINDOW_H_PX = 64, 56
 #: a preview render's pixel is this many full pixels on a side (box filter: their mean)
 PREVIEW_BLOCK = 4
-#: the doses of every reference [ml]: clean water and two turbid levels of the dataset's 0-60 ml
-DOSES_ML = (0.0, 30.0, 60.0)
+#: the doses of every reference [ml]: clean water, the ends and the middle of the dataset's 10-60 ml
+DOSES_ML = (0.0, 10.0, 30.0, 60.0)
+#: each dose's samples per half: at 60 ml the camera's noise is lowest against the render's, and
+#: 10,000 spp left the reference's own noise (its floor) at 0.95-1.15x the camera's; 40,000 take it
+#: to <= 0.5x (BENCHMARKS.md "Quality")
+DOSE_SPP_PER_HALF = {0.0: 10000, 10.0: 20000, 30.0: 10000, 60.0: 40000}
 #: the base scene of every window (overrides below); camera noise off, full frame
 SCENE = "mus_polar3d"
 FILE = "reference_{}.npz"

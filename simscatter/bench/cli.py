@@ -415,7 +415,6 @@ def parser() -> ArgumentParser:
                          "else into --out")
     ap.add_argument("--windows", type=lambda v: [x for x in v.split(",") if x], default=None,
                     help="--quality, --quality-reference: the reference windows (default: all)")
-    ap.add_argument("--reference-spp", type=int, default=10000, help="--quality-reference: spp of each half")
     ap.add_argument("--quality-spps", type=lambda v: [int(x) for x in v.split(",")], default=None,
                     help="--quality: the sample counts tried (default 1,4,16,64,256), as the scene's sampler takes "
                          "them (stratified rounds 8 to 9)")

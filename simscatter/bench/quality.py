@@ -273,7 +273,7 @@ def run(args, log=print) -> dict:
     refs = {w.name: R.load(w.name).meta for w in windows}
     log("")
     log(f"Windows ({R.WINDOW_W_PX}x{R.WINDOW_H_PX} at full pixel pitch): " + "; ".join(
-        f"{n} ({m['spp_per_half']} x 2 spp, {m['window']['what']})" for n, m in refs.items()))
+        f"{n} ({_depth(m)}, {m['window']['what']})" for n, m in refs.items()))
     log(f"Test renders: seeds {', '.join(map(str, TEST_SEEDS))} (each figure their mean), clean water alone and one pass over {', '.join(f'{d:g}' for d in PASS_DOSES_ML)} ml, "
         f"on a crop with a {MARGIN_X_PX}x{MARGIN_Y_PX} px margin; worst of the windows per dose; S0 error = per-pixel "
         "relative RMSE with the reference's own variance subtracted, x sensor = over one analyzer image's sensor noise "
@@ -364,7 +364,8 @@ def _write_record(record: dict, log) -> None:
     data = Path(str(resources.files("simscatter.render"))) / "data"
     bias = {"setup": "region-mean biases of denoised settings against the converged reference windows "
                      "(python -m simscatter.bench --quality --record)",
-            "date": record["date"], "references": {n: m["spp_per_half"] for n, m in record["references"].items()},
+            "date": record["date"], "references": {n: {f"{e['dose_ml']:g}": e["spp_per_half"] for e in m["doses"]}
+                           for n, m in record["references"].items()},
             "settings": {}}
     for label, s in record["settings"].items():
         if s["denoise"] == "off":
@@ -378,14 +379,21 @@ def _write_record(record: dict, log) -> None:
         log(f"(recorded in {data / name})")
 
 
+def _depth(meta: dict) -> str:
+    """A reference's samples per dose, e.g. "2 x 10000 spp at 0 ml, 2 x 40000 at 60 ml"."""
+    return ", ".join(f"{'2 x ' if i == 0 else ''}{e['spp_per_half']} at {e['dose_ml']:g} ml"
+                     for i, e in enumerate(meta["doses"])).replace(" at ", " spp at ", 1)
+
+
 def render_references(args, log=print) -> None:
-    """``--quality-reference``: render the windows named by ``--windows`` (default all) as two halves."""
+    """``--quality-reference``: render the windows named by ``--windows`` (default all), each dose of
+    :data:`simscatter.reference.DOSE_SPP_PER_HALF` that the window's file lacks at that depth."""
     names = args.windows or [w.name for w in R.WINDOWS]
     for n in names:
         R.window(n)     # unknown names fail before anything renders
     out = None if args.record else Path(args.out)
     for n in names:
         t0 = time.perf_counter()
-        path = references.render_reference(R.window(n), args.reference_spp, log=log,
+        path = references.render_reference(R.window(n), log=log,
                                            out=None if out is None else out / R.FILE.format(n))
         log(f"{n}: written to {path} ({time.perf_counter() - t0:.0f} s)")
