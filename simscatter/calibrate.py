@@ -52,7 +52,9 @@ half their difference its Monte Carlo error (the two independent halves of ``qua
 references), pooled over the doses of each statistic, which is added in quadrature to the
 statistic's sigma (``SIGMA_*``). A small glossy object's highlights make its statistics noisy at a
 few samples per pixel (a clean top-to-bottom ratio scatters by 8 % between seeds at 64x54 and
-16 spp): the error lets the fit weigh them for what they are.
+16 spp): the error lets the fit weigh them for what they are. Two seeds estimate that error
+roughly, and a heavy-tailed render can be off by more than their difference says, so the surrogate
+renders at :data:`SURROGATE_SPP`.
 
 ``scipy.optimize.least_squares`` fits the identifiable parameters (log-parametrised), twice (the
 surrogate's error read at the start, then at the first solution); the uncertainties are the
@@ -70,8 +72,10 @@ by the scene's object, which the output warns about (its object statistics are t
 it warns when the fit's residuals say the twin does not explain the data (:func:`fit_warnings`).
 The data's own noise is not modelled: a capture's noise on a mean over hundreds of pixels is small
 against the sigmas, but a twin-made capture at the ``dataset`` preset (16 spp, denoised) carries
-Monte Carlo scatter and the denoiser's bias on glossy objects in turbid water (-7 % on a small glazed
-object's turbid-to-clean ratio at 60 ml against a converged render), which the fit sees as misfit.
+Monte Carlo scatter and the denoiser's bias on glossy objects in turbid water, which the fit cannot
+tell from the medium: a small glazed object's turbid-to-clean ratio is 3-4 % low at 20 ml and 7 %
+at 60 ml against a 256-spp render, and the fitted concentration 1-8 % low on such sets
+(BENCHMARKS.md "Calibration").
 """
 from __future__ import annotations
 
@@ -113,6 +117,10 @@ SIGMA_AOP_DEG = 2.0
 AOP_MIN_DOP = 0.03
 #: a singular value below this fraction of the largest: a non-identifiable direction
 NULL_RTOL = 1e-6
+#: the surrogate's samples per pixel. On three twin-made sets rendered converged (256 spp, no
+#: denoiser, as a real capture has no render error) 16 spp left the worst constant 8.0 % off and 6 of
+#: 9 within their 1-sigma; 64 spp: 2.0 %, 8 of 9 (BENCHMARKS.md "Calibration"), for 3x the time
+SURROGATE_SPP = 64
 #: a fitted parameter whose relative 1-sigma exceeds this is reported as poorly constrained
 WEAK_REL = 0.2
 #: the linear statistics of one image, in the order of every such vector below: means over a region
@@ -488,7 +496,7 @@ def material_label(material: str) -> str:
 
 
 def build_table(spec: SceneSpec, views: list, q_max: float, *, n_nodes: int = 9, width_px: int = 64,
-                height_px: int = 54, spp: int = 16, seed: int = 0, folder=None, materials: dict | None = None,
+                height_px: int = 54, spp: int = SURROGATE_SPP, seed: int = 0, folder=None, materials: dict | None = None,
                 log=print) -> Table:
     """Render the surrogate: for each (object, view) and light, ``n_nodes`` dilutions 0 .. ``q_max``.
     ``materials``: object -> material (preset name or TOML path; :func:`read_materials`); None: every
@@ -785,10 +793,13 @@ def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) ->
 
 
 def calibrate(spec: SceneSpec, folder, *, scale_range: float = 3.0, n_nodes: int = 9, width_px: int = 64,
-              height_px: int = 54, spp: int = 16, seed: int = 0, doses=None, materials=None, log=print) -> Fit:
+              height_px: int = 54, spp: int = SURROGATE_SPP, seed: int = 0, doses=None, materials=None, table: Table | None = None,
+              log=print) -> Fit:
     """Read the data, render the surrogate, fit. ``scale_range``: the concentration scale is searched
     in [scene / range, scene x range] (the surrogate's dilution nodes cover it). ``materials``: a CSV
-    path (:func:`read_materials`) or None (every object as the scene's material, warned about)."""
+    path (:func:`read_materials`) or None (every object as the scene's material, warned about).
+    ``table``: a surrogate already rendered for the same object-views, materials and range (the
+    rendering options are then not used)."""
     if not (math.isfinite(scale_range) and scale_range > 1.0):
         raise SpecError(f"--scale-range = {scale_range} must be a number > 1")
     stats = read_data(folder, doses)
@@ -801,9 +812,12 @@ def calibrate(spec: SceneSpec, folder, *, scale_range: float = 3.0, n_nodes: int
     q_max = dilution(bounds[1], max(stats.doses_ml.values()), water) if max(stats.doses_ml.values()) > 0 else 0.0
     if q_max <= 0:
         q_max = dilution(s0, 60.0, water)  # clean water only: one nominal range, never used by the data
-    table = build_table(spec, [(v.object, v.view) for v in stats.views], q_max, n_nodes=n_nodes,
-                        width_px=width_px, height_px=height_px, spp=spp, seed=seed, folder=folder,
-                        materials=mats, log=log)
+    if table is None:
+        table = build_table(spec, [(v.object, v.view) for v in stats.views], q_max, n_nodes=n_nodes,
+                            width_px=width_px, height_px=height_px, spp=spp, seed=seed, folder=folder,
+                            materials=mats, log=log)
+    elif set(table.lin) != {(v.object, v.view) for v in stats.views} or not math.isclose(table.q_nodes[-1], q_max):
+        raise ValueError("the surrogate given was rendered for other object-views or another dilution range")
     return fit(spec, stats, table, bounds)
 
 

@@ -657,7 +657,8 @@ def export(dataset_dir, target, out_dir) -> None:
 @click.option("--nodes", "n_nodes", type=int, default=9, show_default=True, help="surrogate dilution nodes")
 @click.option("--width", type=int, default=64, show_default=True, help="surrogate render width [px]")
 @click.option("--height", type=int, default=54, show_default=True, help="surrogate render height [px]")
-@click.option("--spp", type=int, default=16, show_default=True, help="surrogate samples per pixel")
+@click.option("--spp", type=int, default=64, show_default=True,
+              help="surrogate samples per pixel (calibrate.SURROGATE_SPP)")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="surrogate render seeds: this one and the next (their difference is its error; in the output)")
 @click.option("--scale-range", type=float, default=3.0, show_default=True,

@@ -68,7 +68,7 @@ def test_calibration_bench_fits_a_hidden_set_and_reports_each_constant(capsys, v
     from simscatter.bench.cli import main
     main(["--calibration", "--quick", "--quick-width", "32", "--quick-height", "27"])
     out = capsys.readouterr().out
-    rows = re.findall(r"^\| A \| (\S+) \| ([0-9.]+) \| ([0-9.]+) \| ([+-][0-9.]+) \| ([0-9.]+) \| (yes|no) \|", out, re.M)
+    rows = re.findall(r"^\| A \| dataset \| (\S+) \| ([0-9.]+) \| ([0-9.]+) \| ([+-][0-9.]+) \| ([0-9.]+) \| (yes|no) \|", out, re.M)
     assert [r[0] for r in rows] == list(SETS["A"])
     for key, hidden, fitted, err, sig, _ in rows:
         assert float(hidden) == SETS["A"][key] and abs(100 * (float(fitted) / float(hidden) - 1) - float(err)) < 0.2

@@ -289,3 +289,13 @@ def test_materials_csv_names_each_objects_material_and_refuses_what_it_cannot_sa
             cal.read_materials(tmp_path / "bad.csv", ["Scan", "Sphere"])
     with pytest.raises(SpecError, match="--materials"):
         cal.read_materials(tmp_path / "none.csv", ["Sphere"])
+
+
+def test_a_surrogate_given_for_other_object_views_is_refused(real, default_scene):
+    """calibrate(table=...) reuses a surrogate only for the object-views and range it was rendered for."""
+    from simscatter.config import load_scene
+    spec = load_scene(default_scene)
+    other = cal.Table(q_nodes=np.linspace(0.0, 0.1, 4), lin={("Teapot", "front"): {}}, shapes={}, width_px=8,
+                      height_px=8, spp=1, seed=0)
+    with pytest.raises(ValueError, match="other object-views"):
+        cal.calibrate(spec, real, doses="real", materials=real / "materials.csv", table=other, log=lambda m: None)

@@ -21,7 +21,11 @@ def test_every_window_ships_a_reference_with_its_provenance():
         assert np.isfinite(ref.a).all() and np.isfinite(ref.b).all()
         assert 0.25 < ref.mask.mean() < 0.75, w.name           # object and backdrop both in the window
         m = ref.meta
-        assert m["spp_per_half"] >= 10000 and len(set(m["seeds"])) == 2
+        assert [e["dose_ml"] for e in m["doses"]] == list(R.DOSES_ML)
+        for e in m["doses"]:       # each dose at its planned depth, from seeds no other piece or half shares
+            assert e["spp_per_half"] >= R.DOSE_SPP_PER_HALF[e["dose_ml"]], (w.name, e)
+            seeds = [s for half in e["seeds"] for s in half]
+            assert len(e["seeds"]) == 2 and len(set(seeds)) == len(seeds), (w.name, e)
         assert m["code_commit"] not in ("", "unknown") and m["command"].startswith("python -m simscatter.bench")
         assert m["window"]["x_px"] == w.x_px and m["overrides"] == w.overrides
 
@@ -75,3 +79,30 @@ def test_blocks_are_the_box_filtered_reference():
 def test_an_unknown_window_is_named():
     with pytest.raises(ValueError, match="unknown reference window 'teapot'.*vase_resin"):
         R.window("teapot")
+
+
+@pytest.mark.requires_jit
+def test_a_reference_keeps_what_it_holds_and_resumes_from_its_pieces(variant, tmp_path, monkeypatch):
+    """render_reference renders only the doses the file lacks at their depth, each half from pieces of
+    its own seeds; a piece a killed run left behind is read, not rendered again, and removed at the end."""
+    from simscatter.bench import references as RR
+    monkeypatch.setattr(RR, "PIECE_SPP", 16)
+    w, out = R.window("vase_resin"), tmp_path / "reference_vase_resin.npz"
+    RR.render_reference(w, {0.0: 16, 60.0: 32}, out=out, log=lambda m: None)
+    first = np.load(out)
+    pieces = tmp_path / "reference_vase_resin.pieces"
+    left, _ = RR._piece(w, 10.0, 0, 0, 16, pieces, lambda m: None)        # what a killed run leaves
+    calls = []
+    real = RR.render_window
+    monkeypatch.setattr(RR, "render_window", lambda *a, **k: calls.append(k["doses_ml"]) or real(*a, **k))
+    RR.render_reference(w, {0.0: 16, 10.0: 16, 60.0: 32}, out=out, log=lambda m: None)
+    assert calls == [(10.0,)]                      # 10 ml's second half only: 0 and 60 ml were held deep enough
+    with np.load(out) as z:
+        import json
+        meta = json.loads(str(z["meta"]))
+        assert meta["doses_ml"] == [0.0, 10.0, 60.0]
+        np.testing.assert_array_equal(z["a"][1], left.astype(np.float32))
+        np.testing.assert_array_equal(z["a"][[0, 2]], first["a"])
+        e60 = meta["doses"][2]
+        assert e60["spp_per_half"] == 32 and e60["seeds"] == [[RR.piece_seed(60.0, h, k) for k in (0, 1)] for h in (0, 1)]
+    assert not pieces.exists()

@@ -2,9 +2,12 @@
 whose constants are hidden (BENCHMARKS.md "Calibration").
 
 Each set is a sweep of a resin sphere and a procedural sculpture (``procedural:sculpture:7``, standing
-in for a scanned mesh) as glazed ceramic, front and left, 0/20/40/60 ml, 96x80 px, the ``dataset``
-preset, sensor noise on, rendered with the set's concentration_scale, radiance and ceiling_radiance;
-its sidecars are removed and it is fitted with ``--doses real`` and ``--materials``.
+in for a scanned mesh) as glazed ceramic, front and left, 0/20/40/60 ml, 96x80 px, sensor noise on,
+rendered with the set's concentration_scale, radiance and ceiling_radiance and its own data seed; its
+sidecars are removed and it is fitted with ``--doses real`` and ``--materials``, with a surrogate of
+the set's own seed. Each set is rendered twice (:data:`DATA`): at the ``dataset`` preset (16 spp,
+denoised: what the twin ships) and converged (256 spp, not denoised: as a real capture, which has no
+render error). One surrogate per set fits both.
 """
 from __future__ import annotations
 
@@ -15,22 +18,27 @@ from pathlib import Path
 SETS = {"A": {"medium.concentration_scale": 0.052, "lighting.radiance": 0.39, "lighting.ceiling_radiance": 3.8},
         "B": {"medium.concentration_scale": 0.031, "lighting.radiance": 0.22, "lighting.ceiling_radiance": 6.3},
         "C": {"medium.concentration_scale": 0.047, "lighting.radiance": 0.24, "lighting.ceiling_radiance": 4.2}}
+#: per set: the data's global seed and the surrogate's (it renders with that one and the next): no two
+#: sets share their Monte Carlo or sensor noise
+SEEDS = {"A": (11, 0), "B": (21, 10), "C": (31, 20)}
+#: how the "real" data is rendered: the twin's shipped preset, and converged without a denoiser
+DATA = {"dataset": {"render.quality": "dataset"},
+        "converged": {"render.quality": "reference", "render.spp": 256}}
 SCAN = "procedural:sculpture:7"
-DATA_SEED = 11
 
 
-def _sweep(out: Path, hidden: dict, quick: bool, quick_px: tuple) -> None:
+def _sweep(out: Path, hidden: dict, quality: dict, seed: int, quick: bool, quick_px: tuple) -> None:
     """One "real" set: the sweep of the sphere and the sculpture with the constants hidden, sidecars removed."""
     from .._paths import data_dir
     from ..sweep.executors import InProcess
     from ..sweep.plan import ObjectEntry, plan_sweep
     from ..sweep.run import run_plan
     size = ({"render.width_px": quick_px[0], "render.height_px": quick_px[1], "render.spp": 4} if quick
-            else {"render.width_px": 96, "render.height_px": 80, "render.quality": "dataset"})
+            else dict({"render.width_px": 96, "render.height_px": 80}, **quality))
     overrides = dict(hidden, **size, **{"camera.noise": "sensor", "medium.dose_levels_ml": [0.0, 20.0, 40.0, 60.0]})
     objects = [ObjectEntry("Sphere", "sphere", "resin"), ObjectEntry("Scan", SCAN, "glazed_ceramic")]
     plan = plan_sweep(str(data_dir("scenes") / "mus_polar3d.toml"), objects, views=["front", "left"],
-                      base_overrides=overrides, global_seed=DATA_SEED)
+                      base_overrides=overrides, global_seed=seed)
     summary = run_plan(plan, out, InProcess(), progress=False)
     if summary.failed:
         raise RuntimeError(f"{summary.failed} of {summary.total} samples failed: see {out / 'manifest.csv'}")
@@ -43,24 +51,37 @@ def run(args) -> list:
     from .._paths import data_dir
     from ..config import load_scene, unbiased
     names = ["A"] if args.quick else list(SETS)
+    kinds = ["dataset"] if args.quick else list(DATA)
     rows = []
     spec = unbiased(load_scene(data_dir("scenes") / "mus_polar3d.toml"), "calibrate")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "materials.csv").write_text("object,material\nSphere,resin\nScan,glazed_ceramic\n")
         for name in names:
-            hidden, data = SETS[name], tmp / f"real_{name}"
-            _sweep(data, hidden, args.quick, (args.quick_width, args.quick_height))
-            kw = dict(n_nodes=4, width_px=24, height_px=20, spp=4) if args.quick else {}
-            f = cal.calibrate(spec, data, doses="real", materials=tmp / "materials.csv", log=lambda m: None, **kw)
-            for key, true in hidden.items():
-                rows.append((name, key, true, f.values[key], 100.0 * (f.values[key] / true - 1.0),
-                             100.0 * f.sigma_rel[key], f.chi2_reduced))
-    print("| set | parameter | hidden | fitted | error % | 1-sigma % | within 1-sigma | reduced chi^2 |\n"
-          "|---|---|---|---|---|---|---|---|")
-    for name, key, true, got, err, sig, chi2 in rows:
-        print(f"| {name} | {key} | {true:.4g} | {got:.4g} | {err:+.2f} | {sig:.2f} | "
+            hidden, (data_seed, surrogate_seed) = SETS[name], SEEDS[name]
+            kw = (dict(n_nodes=4, width_px=24, height_px=20, spp=4) if args.quick else dict(spp=cal.SURROGATE_SPP))
+            table = None
+            for kind in kinds:
+                data = tmp / f"real_{name}_{kind}"
+                _sweep(data, hidden, DATA[kind], data_seed, args.quick, (args.quick_width, args.quick_height))
+                f = cal.calibrate(spec, data, doses="real", materials=tmp / "materials.csv", seed=surrogate_seed,
+                                  table=table, log=lambda m: None, **kw)
+                table = f.table
+                for key, true in hidden.items():
+                    rows.append((name, kind, key, true, f.values[key], 100.0 * (f.values[key] / true - 1.0),
+                                 100.0 * f.sigma_rel[key], f.chi2_reduced))
+    print(f"Surrogate: {table.width_px}x{table.height_px} px, {table.spp} spp, seeds per set "
+          + ", ".join(f"{n} {SEEDS[n][1]} and {SEEDS[n][1] + 1}" for n in names) + "; data seeds "
+          + ", ".join(f"{n} {SEEDS[n][0]}" for n in names) + "\n")
+    print("| set | data | parameter | hidden | fitted | error % | 1-sigma % | within 1-sigma | reduced chi^2 |\n"
+          "|---|---|---|---|---|---|---|---|---|")
+    for name, kind, key, true, got, err, sig, chi2 in rows:
+        print(f"| {name} | {kind} | {key} | {true:.4g} | {got:.4g} | {err:+.2f} | {sig:.2f} | "
               f"{'yes' if abs(err) <= sig else 'no'} | {chi2:.3g} |")
-    worst = max(abs(r[4]) for r in rows)
-    print(f"calibration: worst error {worst:.1f}%, {sum(abs(r[4]) <= r[5] for r in rows)}/{len(rows)} within 1-sigma")
+    for kind in kinds:
+        rs = [r for r in rows if r[1] == kind]
+        worst = max(abs(r[5]) for r in rs)
+        within = [sum(abs(r[5]) <= m * r[6] for r in rs) for m in (1, 2)]
+        print(f"calibration ({kind} data): worst error {worst:.1f}%, {within[0]}/{len(rs)} within 1-sigma, "
+              f"{within[1]}/{len(rs)} within 2-sigma (a Gaussian error: 68% and 95%)")
     return rows
