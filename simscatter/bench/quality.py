@@ -39,7 +39,7 @@ TEST_SEEDS = (77, 78)
 #: the sample counts tried; each render is then taken as it is and through each denoiser variant
 SPPS = (1, 4, 16, 64, 256)
 #: (OIDN 2.5.1 on the CPU gives "balanced" the same output as "high", bit for bit: not listed)
-DENOISERS = ("off", "oidn four high", "oidn three high", "oidn three fast")
+DENOISERS = ("off", "oidn four high", "oidn four fast", "oidn three high", "oidn three fast")
 #: the "dataset" bar: S0 error on the object <= 3x sensor at every dose, DoP error, AoP bias
 BAR_S0_X_SENSOR, BAR_DOP, BAR_AOP_BIAS_DEG = 3.0, 0.02, 3.0
 RECORD = "quality.json"
@@ -60,8 +60,8 @@ def _denoise(img: np.ndarray, den: str) -> np.ndarray:
 
 
 def _crop_renders(win, spp: int, seed: int, overrides: dict | None = None, full_frame: bool = False):
-    """{dose: (h, w, 4)} of 0, 30, 60 ml (the test pass over PASS_DOSES_ML), the CPU seconds, and
-    the window's place (x, y) in the rendered crop."""
+    """{dose: (h, w, 4)} of the references' doses (clean water alone, the test pass over
+    PASS_DOSES_ML), the CPU seconds, and the window's place (x, y) in the rendered crop."""
     doses = (0.0,) + PASS_DOSES_ML
     if full_frame:
         spec = references.spec_of(win).with_overrides(overrides or {})
