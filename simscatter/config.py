@@ -163,7 +163,7 @@ class CameraSpec:
 QUALITY_PRESETS = {
     "preview": {"spp": 4, "denoise": "oidn", "denoise_images": "four", "denoise_quality": "high",
                 "width_px": 306, "height_px": 256},
-    "dataset": {"spp": 16, "denoise": "oidn", "denoise_images": "four", "denoise_quality": "high",
+    "dataset": {"spp": 16, "denoise": "oidn", "denoise_images": "four", "denoise_quality": "fast",
                 "width_px": 0, "height_px": 0},
     "reference": {"spp": 256, "denoise": "off", "width_px": 0, "height_px": 0},
     "custom": {},

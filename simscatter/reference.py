@@ -10,7 +10,7 @@ its own render (docs/dose-series.md). Stored: S0..S3 before the sensor model, pe
 the object mask of the window (traced ground truth), and how it was made.
 
 ``python -m simscatter.bench --quality-reference --record`` renders them (:mod:`simscatter.bench.references`;
-the doses of :data:`DOSE_SPP_PER_HALF`, about 65 CPU minutes per window); ``render/data/reference_<window>.npz``
+the doses of :data:`DOSE_SPP_PER_HALF`, about 50-60 CPU minutes per window); ``render/data/reference_<window>.npz``
 ship with the package, each dose's depth and seeds in its ``meta["doses"]``.
 """
 from __future__ import annotations

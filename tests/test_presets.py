@@ -87,7 +87,8 @@ def test_a_sweep_names_its_quality_in_the_readme_and_every_sidecar(cli, default_
              "--width", "24", "--height", "20", "--spp", "4", "--out", out])
     assert r.exit_code == 0, r.output
     readme = (out / "README.md").read_text()
-    assert "Render quality: 4 spp, denoiser oidn (four analyzer images, high); quality dataset, with " in readme
+    mode = QUALITY_PRESETS["dataset"]["denoise_quality"]
+    assert f"Render quality: 4 spp, denoiser oidn (four analyzer images, {mode}); quality dataset, with " in readme
     for p in (out / "MuS-Polar3D_Mat").glob("*.json"):
         q = json.loads(p.read_text())["quality"]
         assert q["preset"] == "dataset" and q["overridden"]["render.spp"] == 4 and q["measured"] is None
