@@ -380,9 +380,9 @@ def _write_record(record: dict, log) -> None:
 
 
 def _depth(meta: dict) -> str:
-    """A reference's samples per dose, e.g. "2 x 10000 spp at 0 ml, 2 x 40000 at 60 ml"."""
-    return ", ".join(f"{'2 x ' if i == 0 else ''}{e['spp_per_half']} at {e['dose_ml']:g} ml"
-                     for i, e in enumerate(meta["doses"])).replace(" at ", " spp at ", 1)
+    """A reference's samples per half and dose, e.g. "2 x 10000 spp at 0 ml, 40000 at 60 ml"."""
+    return "2 x " + ", ".join(f"{e['spp_per_half']}{' spp' if i == 0 else ''} at {e['dose_ml']:g} ml"
+                              for i, e in enumerate(meta["doses"]))
 
 
 def render_references(args, log=print) -> None:

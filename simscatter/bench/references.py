@@ -102,21 +102,15 @@ def _piece(win: Window, dose_ml: float, half: int, k: int, spp: int, pieces: Pat
 
 
 def _existing(path: Path, win: Window) -> dict:
-    """{dose: (a, b, entry)} of the file at ``path`` (empty if there is none), each dose's entry
-    from its ``meta["doses"]``; a file written before that key held its doses at ``spp_per_half``."""
+    """{dose: (a, b, entry)} of the window's file at ``path``, each dose's entry from its
+    ``meta["doses"]``; empty if there is no such file (or it is of another window)."""
     if not path.is_file():
         return {}
     with np.load(path) as z:
         meta = json.loads(str(z["meta"]))
-        a, b = z["a"], z["b"]
-    entries = meta.get("doses") or [
-        {"dose_ml": d, "spp_per_half": meta["spp_per_half"], "seeds": [[s] for s in meta["seeds"]],
-         "rendered": "alone" if d <= 0 else "in one pass over " + ", ".join(f"{x:g}" for x in meta["doses_ml"] if x > 0)
-         + " ml", "cpu_s": None, "code_commit": meta["code_commit"], "date": meta["date"]}
-        for d in meta["doses_ml"]]
-    if meta["window"] != asdict(win):
-        return {}
-    return {float(e["dose_ml"]): (a[i], b[i], e) for i, e in enumerate(entries)}
+        if meta["window"] != asdict(win):
+            return {}
+        return {float(e["dose_ml"]): (z["a"][i], z["b"][i], e) for i, e in enumerate(meta["doses"])}
 
 
 def render_reference(win: Window, plan: dict = DOSE_SPP_PER_HALF, out: Path | None = None,
