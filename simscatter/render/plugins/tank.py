@@ -388,8 +388,8 @@ class TankIntegrator(mi.SamplingIntegrator):
             active = (ok_p | (surf & (bs.pdf > 0))) & (depth < max_depth)
             active &= dr.any(T[0, 0] != 0)          # a black surface ends the path
             # Russian roulette on the MIS-weighted throughput, as volpath does (with eta^2)
-            q = rr_survival(dr, acc.throughput(T, r_u, n_sc, len_w) * dr.square(eta), depth, self.rr_cap_depth)
             rr = active & (depth > self.rr_depth)
+            q = rr_survival(dr, acc.throughput(T, r_u, n_sc, len_w, rr) * dr.square(eta), depth, self.rr_cap_depth)
             active &= ~rr | (rng.next_float32() < q)
             T = dr.select(rr, T * dr.rcp(q), T)
         return acc.result(L)
@@ -587,7 +587,7 @@ class _OneDose:
         return [L[i] + v[i] * w_c for i in range(4)]
 
     @staticmethod
-    def throughput(T, r_u, n_sc, len_w):
+    def throughput(T, r_u, n_sc, len_w, rr):
         """The MIS-weighted throughput Russian roulette plays on (before eta^2)."""
         return dr.max(mi.UnpolarizedSpectrum(T[0, 0])) / _mean4(r_u)
 
@@ -627,9 +627,14 @@ class _DoseSeries:
         return T, r_u, r_l, n_sc, len_w
 
     def emission(self, L, T, Le, has_e, denom, c_conn, r_u, n_sc, len_w, vert_len):
-        W = dose_mix(dr, n_sc, len_w, self.doses, [(r_u, len_w), (c_conn, vert_len)])
-        e = [T[i, 0] * Le[0, 0] * self.resp_w for i in range(4)]
-        return [L[i] + dr.select(has_e, _sum4(e[i % 4] * W[i // 4]), 0.0) for i in range(len(L))]
+        def hit(L, T, Le, r_u, c_conn, n_sc, len_w, vert_len):
+            W = dose_mix(dr, n_sc, len_w, self.doses, [(r_u, len_w), (c_conn, vert_len)])
+            e = [T[i, 0] * Le[0, 0] * self.resp_w for i in range(4)]
+            return tuple(L[i] + _sum4(e[i % 4] * W[i // 4]) for i in range(len(L)))
+
+        # symbolic: packets where no path meets an emitter skip the per-dose weights
+        return list(dr.if_stmt(args=(tuple(L), T, Le, r_u, c_conn, n_sc, len_w, vert_len), cond=has_e,
+                               true_fn=hit, false_fn=lambda L, *_: L, label="simscatter_tank_emission"))
 
     def connection(self, L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w):
         len_c = dr.select(in_water, dist_w, 0.0)
@@ -638,13 +643,20 @@ class _DoseSeries:
         w_c = dr.select(ok_c, Le_y[0, 0] * pdf_m / pdf_c * self.resp_w, 0.0)
         return [L[i] + dr.select(ok_c, _sum4(v[i % 4] * w_c * W[i // 4]), 0.0) for i in range(len(L))]
 
-    def throughput(self, T, r_u, n_sc, len_w):
-        """The dose-averaged MIS-weighted throughput Russian roulette plays on (before eta^2)."""
-        W = dose_mix(dr, n_sc, len_w, self.doses, [(r_u, len_w)])
-        w_mean = W[0]
-        for d in range(1, self.n_doses):
-            w_mean = w_mean + W[d]
-        return dr.max(mi.UnpolarizedSpectrum(T[0, 0]) * w_mean) / self.n_doses
+    def throughput(self, T, r_u, n_sc, len_w, rr):
+        """The MIS-weighted throughput Russian roulette plays on (before eta^2), of the dose that
+        weights the path most: a path a far dose depends on is not cut for the others (the
+        mean over doses cut the ends' long paths: their noise 6% higher). Computed only in lanes
+        that play (``rr``); 1 elsewhere."""
+        def play(T, r_u, n_sc, len_w):
+            W = dose_mix(dr, n_sc, len_w, self.doses, [(r_u, len_w)])
+            w_max = W[0]
+            for d in range(1, self.n_doses):
+                w_max = dr.maximum(w_max, W[d])
+            return dr.max(mi.UnpolarizedSpectrum(T[0, 0]) * w_max)
+
+        return dr.if_stmt(args=(T, r_u, n_sc, len_w), cond=rr, true_fn=play,
+                          false_fn=lambda *_: mi.Float(1.0), label="simscatter_tank_roulette")
 
     def result(self, L):
         return [L[4 * d: 4 * d + 4] for d in range(self.n_doses)]
