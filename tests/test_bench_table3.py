@@ -48,6 +48,24 @@ def test_an_unknown_parameter_is_one_line_and_exit_2(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("frame", ["1224", "12x10", "axb"])
+def test_a_malformed_frame_is_one_line_and_exit_2(tmp_path, frame):
+    out = tmp_path / "t3s"
+    r = subprocess.run(CMD + ["--quick", "--sensitivity-frame", frame, "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr == f"simscatter: error: --sensitivity-frame: '{frame}' is not WxH in pixels, each at least 16 (e.g. 1224x1024)\n"
+    assert r.stdout == "" and not out.exists()
+
+
+def test_a_frame_sets_every_setting_and_drops_the_frame_parameter():
+    from simscatter.bench.table3_sensitivity import FULL, frame_run
+    run = frame_run("640X536", FULL)
+    assert (run.width_px, run.height_px) == (640, 536)
+    assert [p[0] for p in run.params] == [p[0] for p in FULL.params if p[0] != "frame"]
+    assert frame_run(None, FULL) is FULL
+
+
 def test_match_raw_finds_the_concentration_of_the_target_raw_psnr(tmp_path, monkeypatch):
     """Secant steps in ln(concentration_scale) on a made-up raw PSNR curve (no rendering): the scale
     whose raw PSNR is the target within MATCH_TOL_DB, and the margins scored there."""

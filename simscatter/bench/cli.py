@@ -439,6 +439,9 @@ def parser() -> ArgumentParser:
     ap.add_argument("--sensitivity-params",
                     help="--table3-sensitivity: the parameters moved, comma-separated (default: all of "
                          "ambient_share, backdrop, exposure, particle, phase, texture, size, frame)")
+    ap.add_argument("--sensitivity-frame", metavar="WxH",
+                    help="--table3-sensitivity: render and score every setting at this frame [px] instead of 160x134 "
+                         "(the frame parameter is then left out unless named)")
     ap.add_argument("--match-raw", action="store_true",
                     help="--table3-sensitivity: also refit medium.concentration_scale per setting to the paper's raw "
                          "PSNR and give the margins there (a few sweeps more per setting)")

@@ -39,7 +39,7 @@ import json
 import math
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -294,8 +294,19 @@ def match_raw(root: Path, key: str, overrides: dict, scale0: float, raw0_db: flo
     return best[0], best[1], n
 
 
+def frame_run(text: str | None, run: Run) -> Run:
+    """``--sensitivity-frame WxH``: ``run`` at that frame [px], without the frame parameter (it would
+    only repeat the baseline at other sizes); SpecError for a malformed or too small frame."""
+    if text is None:
+        return run
+    w, sep, h = text.strip().lower().partition("x")
+    if not (sep and w.isdigit() and h.isdigit()) or int(w) < 16 or int(h) < 16:
+        raise SpecError(f"--sensitivity-frame: '{text}' is not WxH in pixels, each at least 16 (e.g. 1224x1024)")
+    return replace(run, width_px=int(w), height_px=int(h), params=tuple(p for p in run.params if p[0] != "frame"))
+
+
 def run(args) -> list:
-    cfg = QUICK if args.quick else FULL
+    cfg = frame_run(getattr(args, "sensitivity_frame", None), QUICK if args.quick else FULL)
     params = _params(args.sensitivity_params, cfg)
     spec = load_scene(_scene()).with_overrides(base_overrides(cfg))
     log = (lambda m: print(m, flush=True))
