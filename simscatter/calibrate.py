@@ -73,9 +73,9 @@ it warns when the fit's residuals say the twin does not explain the data (:func:
 The data's own noise is not modelled: a capture's noise on a mean over hundreds of pixels is small
 against the sigmas, but a twin-made capture at the ``dataset`` preset (16 spp, denoised) carries
 Monte Carlo scatter and the denoiser's bias on glossy objects in turbid water, which the fit cannot
-tell from the medium: a small glazed object's turbid-to-clean ratio is 3-4 % low at 20 ml and 7 %
-at 60 ml against a 256-spp render, and the fitted concentration 1-8 % low on such sets
-(BENCHMARKS.md "Calibration").
+tell from the medium: at 96x80 a small glazed object's turbid-to-clean ratio is 3-4 % low at 20 ml
+and 7 % at 60 ml against a 256-spp render, and the fitted concentration 2-8 % low on such sets; at
+288x240, where the object covers 9x the pixels, 2-3 % low (BENCHMARKS.md "Calibration").
 """
 from __future__ import annotations
 

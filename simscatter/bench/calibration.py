@@ -2,12 +2,15 @@
 whose constants are hidden (BENCHMARKS.md "Calibration").
 
 Each set is a sweep of a resin sphere and a procedural sculpture (``procedural:sculpture:7``, standing
-in for a scanned mesh) as glazed ceramic, front and left, 0/20/40/60 ml, 96x80 px, sensor noise on,
-rendered with the set's concentration_scale, radiance and ceiling_radiance and its own data seed; its
+in for a scanned mesh) as glazed ceramic, front and left, 0/20/40/60 ml, sensor noise on, rendered
+with the set's concentration_scale, radiance and ceiling_radiance and its own data seed; its
 sidecars are removed and it is fitted with ``--doses real`` and ``--materials``, with a surrogate of
-the set's own seed. Each set is rendered twice (:data:`DATA`): at the ``dataset`` preset (16 spp,
-denoised: what the twin ships) and converged (256 spp, not denoised: as a real capture, which has no
-render error). One surrogate per set fits both.
+the set's own seed. Each set is rendered three times (:data:`DATA`): at the ``dataset`` preset (16
+spp, denoised: what the twin ships) at 96x80 and at 288x240, and converged at 96x80 (256 spp, not
+denoised: as a real capture, which has no render error). The denoiser darkens the sculpture's
+highlights in turbid water the more, the fewer pixels it covers; the larger frame is nearer the
+scale of the dataset's 1224x1024, where the preset's quality is measured. One surrogate per set
+fits all three.
 """
 from __future__ import annotations
 
@@ -21,9 +24,12 @@ SETS = {"A": {"medium.concentration_scale": 0.052, "lighting.radiance": 0.39, "l
 #: per set: the data's global seed and the surrogate's (it renders with that one and the next): no two
 #: sets share their Monte Carlo or sensor noise
 SEEDS = {"A": (11, 0), "B": (21, 10), "C": (31, 20)}
-#: how the "real" data is rendered: the twin's shipped preset, and converged without a denoiser
-DATA = {"dataset": {"render.quality": "dataset"},
-        "converged": {"render.quality": "reference", "render.spp": 256}}
+#: how the "real" data is rendered: the twin's shipped preset at two frame sizes, and converged
+#: without a denoiser
+SMALL_PX, LARGE_PX = {"render.width_px": 96, "render.height_px": 80}, {"render.width_px": 288, "render.height_px": 240}
+DATA = {"dataset": dict(SMALL_PX, **{"render.quality": "dataset"}),
+        "dataset-288x240": dict(LARGE_PX, **{"render.quality": "dataset"}),
+        "converged": dict(SMALL_PX, **{"render.quality": "reference", "render.spp": 256})}
 SCAN = "procedural:sculpture:7"
 
 
@@ -34,7 +40,7 @@ def _sweep(out: Path, hidden: dict, quality: dict, seed: int, quick: bool, quick
     from ..sweep.plan import ObjectEntry, plan_sweep
     from ..sweep.run import run_plan
     size = ({"render.width_px": quick_px[0], "render.height_px": quick_px[1], "render.spp": 4} if quick
-            else dict({"render.width_px": 96, "render.height_px": 80}, **quality))
+            else quality)
     overrides = dict(hidden, **size, **{"camera.noise": "sensor", "medium.dose_levels_ml": [0.0, 20.0, 40.0, 60.0]})
     objects = [ObjectEntry("Sphere", "sphere", "resin"), ObjectEntry("Scan", SCAN, "glazed_ceramic")]
     plan = plan_sweep(str(data_dir("scenes") / "mus_polar3d.toml"), objects, views=["front", "left"],
