@@ -85,7 +85,7 @@ def test_the_sidecar_names_the_preset_and_what_was_set_over_it(variant, quick_sp
     assert "set over it" in describe(q)
 
 
-def test_a_sweep_names_its_quality_in_the_readme_and_every_sidecar(cli, default_scene, tmp_path):
+def test_a_sweep_names_its_quality_in_the_readme_and_every_sidecar(cli, default_scene, scene_file, tmp_path):
     import json
     out = tmp_path / "s"
     r = cli(["sweep", "--scene", default_scene, "--objects", "sphere", "--views", "front", "--doses", "0,30",
@@ -97,6 +97,13 @@ def test_a_sweep_names_its_quality_in_the_readme_and_every_sidecar(cli, default_
     for p in (out / "MuS-Polar3D_Mat").glob("*.json"):
         q = json.loads(p.read_text())["quality"]
         assert q["preset"] == "dataset" and q["overridden"]["render.spp"] == 4 and q["measured"] is None
+    # a clean-water count of its own is named
+    out2 = tmp_path / "s2"
+    own = scene_file('[render]\nspp = 4\nclean_spp = 9\n', base=default_scene)
+    r = cli(["sweep", "--scene", own, "--objects", "sphere", "--views", "front", "--doses", "0,30",
+             "--width", "24", "--height", "20", "--out", out2])
+    assert r.exit_code == 0, r.output
+    assert "Render quality: 4 spp (clean water 9), denoiser oidn" in (out2 / "README.md").read_text()
 
 
 def test_clean_water_is_rendered_and_described_at_the_clean_count(variant, quick_spec):
