@@ -242,19 +242,15 @@ class _Series:
                 raise ValueError(f"{clean.name} is not the clean (k = 0) capture of view '{view}'")
             self.obj = object_name(self.label or self.shot.placed.label)
             self.mediums = [self.shot.medium] + [Shot(spec, self.material, view, d).medium for d in self.doses[1:]]
-            # clean water at render.clean_spp (the k = 0 capture, or a sample's own reference), the
-            # turbid doses at render.spp; an spp the caller names renders both
-            self.clean_spp = self.spp or spec.render.clean_samples
-            self.spp = self.spp or (self.clean_spp if max(self.doses) <= 0 else spec.render.spp)
+            self.spp = self.spp or spec.render.spp
             self.render_spec = rendered_spec(spec)   # the window's render size (a denoiser margin aside)
         self.size = "{}x{} px, {} spp".format(*self.render_spec.image_size_px, self.spp)
 
     def render_clean(self) -> None:
         with _timed(self.t, "clean_render"):
             if self.doses[0] > 0 and self.with_clean and self.clean is None:
-                self.note("rendering the clean-water reference ({}x{} px, {} spp)".format(
-                    *self.render_spec.image_size_px, self.clean_spp))
-                self.clean_stokes = render_clean(self.shot, self.seed, self.clean_spp)
+                self.note(f"rendering the clean-water reference ({self.size})")
+                self.clean_stokes = render_clean(self.shot, self.seed, self.spp)
 
     def render_doses(self) -> None:
         shot, t = self.shot, self.t
@@ -297,7 +293,7 @@ class _Series:
         if self.clean_stokes is not None:
             self.clean_stokes = self.denoised(self.clean_stokes)
         self.gain = exposure_gain(self.spec, stokes0, self.clean_stokes, self.clean,
-                                  frame_clean=lambda: frame_clean_stokes(self.shot, self.seed, self.clean_spp))
+                                  frame_clean=lambda: frame_clean_stokes(self.shot, self.seed, self.spp))
 
     def finish(self, i: int, crop_placement) -> Capture:
         """Dose ``i``'s sample: its render denoised, developed by the camera model (noise seeded per
@@ -319,13 +315,9 @@ class _Series:
             sidecar.add(m, "series_pass", {"doses_ml": self.doses, "k": self.ks, "seed": self.seed, "note": SERIES_NOTE})
         if i == 0 and self.clean_stokes is not None:
             name0 = f"{self.obj}_{view}_0"
-            from .render.scene import sampler_spp
-            used = sampler_spp(spec.render.sampler, self.clean_spp)   # what the clean render took
             self.clean_capture = Capture(name0, self.clean_images, self.clean_images, self.gt,
-                                         self.meta(name0, self.shot.clean_medium, 0, self.clean_images, spp=used,
-                                                   denoise=denoise_entry(spec.render, used,
-                                                                         (spec.width_px, spec.height_px))),
-                                         self.t, self.clean_raw, self.clean_stokes.astype(np.float32))
+                                         self.meta(name0, self.shot.clean_medium, 0, self.clean_images), self.t,
+                                         self.clean_raw, self.clean_stokes.astype(np.float32))
         return Capture(name, images, self.clean_images, self.gt, m, self.t, raw, stokes.astype(np.float32))
 
     def sidecar_common(self, crop_placement, mosaic: bool) -> dict:
@@ -339,8 +331,7 @@ class _Series:
                     denoise=denoise_entry(spec.render, self.eff_spp, (spec.width_px, spec.height_px)),
                     quality=quality_entry(spec), crop=sidecar.crop_entry(spec, crop_placement, shot.margin_px))
 
-    def meta(self, name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray, **own) -> dict:
-        """A sample's sidecar: the pass's common facts, ``own`` over them (the clean capture's spp)."""
+    def meta(self, name: str, coeffs: MediumCoefficients, kk: int, imgs: np.ndarray) -> dict:
         return sidecar.sample_sidecar(sidecar.SampleFacts(name=name, kk=kk, coeffs=coeffs, images=imgs,
                                                           lighting_spectrum=spectrum_effect(self.spec, coeffs),
-                                                          **dict(self.common, **own)))
+                                                          **self.common))

@@ -181,10 +181,6 @@ class RenderSpec:
     spp: int = spec_field(
         1, 1 << 20, default=64,
         doc='samples per pixel (64 only under `quality = "custom"`; a preset sets its own)')
-    clean_spp: int = spec_field(
-        0, 1 << 20, default=0,
-        doc="samples per pixel of the clean-water render (the `CleanWater` image and the k = 0 sample); 0 = `spp`. "
-            "A preset's applies only with its own `spp`: a scene that sets `spp` and not this renders both at `spp`")
     quality: str = spec_field(
         choices=tuple(QUALITY_PRESETS), default=DEFAULT_QUALITY,
         doc="the quality preset ([quality.md](quality.md)): it fills `spp`, `denoise` and its options (the "
@@ -215,11 +211,6 @@ class RenderSpec:
         doc="a window of that frame rendered alone at its pixel pitch: [x, y, width, height] in frame pixels from "
             "the top-left (whole numbers, inside the frame); [0, 0, 0, 0] = the whole frame. `--crop` places one "
             "around the object")
-
-    @property
-    def clean_samples(self) -> int:
-        """The samples per pixel asked of the clean-water render: ``clean_spp``, or ``spp`` where it is 0."""
-        return self.clean_spp or self.spp
 
 
 @dataclass(frozen=True)
@@ -456,8 +447,6 @@ def _fill_preset(render) -> tuple:
     render.setdefault("quality", DEFAULT_QUALITY)
     preset = QUALITY_PRESETS.get(render["quality"]) if isinstance(render["quality"], str) else None
     for k, v in (preset or {}).items():   # an unknown preset: build_dataclass names the bad value
-        if k == "clean_spp" and "spp" not in absent:
-            continue    # the scene's own spp: clean water too, unless it sets clean_spp
         render.setdefault(k, v)
     return absent
 

@@ -11,18 +11,11 @@ def test_the_denoiser_is_closer_to_the_reference_than_its_4_spp_render(variant):
     from simscatter.config import load_scene
     from simscatter.camera import sensor_noise
     spec = load_scene("mus_polar3d").with_overrides({"camera.noise": "sensor"})
-    mixed = BQ.setting_name(1, "off", clean_spp=4)
-    settings = {"4 spp, off": (4, "off", False, 4), "4 spp, oidn three high": (4, "oidn three high", False, 4),
-                "1 spp, off": (1, "off", False, 1), mixed: (1, "off", False, 4)}
+    settings = {"4 spp, off": (4, "off", False), "4 spp, oidn three high": (4, "oidn three high", False)}
     res = BQ._evaluate([BQ.R.window("vase_resin")], settings, spec.camera.exposure_gain, sensor_noise(spec),
                        log=lambda m: None)
-    # a setting with a clean-water count of its own: clean water from that count's renders, the rest from its own
-    assert mixed == "1 spp (clean water 4), off" and list(res[mixed]["vase_resin"]) == ["0", "10", "30", "60"]
-    assert res[mixed]["vase_resin"]["0"] == res["4 spp, off"]["vase_resin"]["0"]
-    assert all(res[mixed]["vase_resin"][d] == res["1 spp, off"]["vase_resin"][d] for d in ("10", "30", "60"))
-    assert res[mixed]["vase_resin"]["30"] != res["4 spp, off"]["vase_resin"]["30"]
     for dose in ("0", "30", "60"):
-        raw, den = (res[label]["vase_resin"][dose] for label in ("4 spp, off", "4 spp, oidn three high"))
+        raw, den = (res[label]["vase_resin"][dose] for label in settings)
         for region in ("object", "backdrop"):
             assert np.isfinite(raw[region]["s0_rel_rmse"]) and raw[region]["s0_x_sensor"] > 5
             assert den[region]["s0_rel_rmse"] < 0.5 * raw[region]["s0_rel_rmse"], (dose, region)
@@ -38,6 +31,3 @@ def test_capture_time_scales_the_renders_with_spp_and_adds_the_denoiser_twice():
     assert BQ.capture_minutes(costs, 16, "oidn three high") == pytest.approx((4 * 30.0 + 6.0 + 3.0) / 60)
     # the twin: per object-view a clean render and one pass, half the fixed part and a denoiser call per sample
     assert BQ.twin_hours(costs, 4, "off", 1, 7) == pytest.approx((40.0 + 7 * 3.0) / 3600)
-    # clean water at a count of its own
-    assert BQ.capture_minutes(costs, 16, "off", clean_spp=4) == pytest.approx((10.0 + 4 * 20.0 + 6.0) / 60)
-    assert BQ.twin_hours(costs, 16, "off", 1, 7, clean_spp=4) == pytest.approx((10.0 + 4 * 30.0 + 7 * 3.0) / 3600)

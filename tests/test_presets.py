@@ -1,6 +1,5 @@
 """render.quality: the presets fill what a scene leaves out, keys the scene sets win and are named
 in the sidecar, commands that must stay unbiased refuse a denoiser the scene asks for."""
-import numpy as np
 import pytest
 
 from simscatter.config import QUALITY_PRESETS, SpecError, load_scene, unbiased
@@ -19,12 +18,11 @@ def test_every_preset_resolves_and_a_key_set_over_it_wins(name, default_scene):
     spec = load_scene(default_scene).with_overrides({"render.quality": name})
     for key, value in QUALITY_PRESETS[name].items():
         assert getattr(spec.render, key) == value, key
-    over = load_scene(default_scene).with_overrides({"render.quality": name, "render.spp": 5})
-    assert over.render.spp == 5 and over.preset_overrides() == {"render.spp": 5}
-    assert over.render.clean_samples == 5    # a preset's clean-water count comes only with its own spp
+    over = load_scene(default_scene).with_overrides({"render.quality": name, "render.spp": 9})
+    assert over.render.spp == 9 and over.preset_overrides() == {"render.spp": 9}
     # a second change of preset refills what the scene never set, and keeps what it did
     back = over.with_overrides({"render.quality": "reference"})
-    assert back.render.spp == 5 and back.render.denoise == "off"
+    assert back.render.spp == 9 and back.render.denoise == "off"
     assert back.with_overrides({"render.quality": "preview"}).render.width_px == QUALITY_PRESETS["preview"]["width_px"]
 
 
@@ -76,16 +74,13 @@ def test_the_sidecar_names_the_preset_and_what_was_set_over_it(variant, quick_sp
     spec = quick_spec.with_overrides({"render.quality": "dataset"})
     cap, _ = capture(spec, mat, "front", 30.0, k=3, seed=5, with_clean=False)
     q = cap.metadata["quality"]
-    assert q["preset"] == "dataset"
-    own = quick_spec.render.spp      # the quick scene's file sets its spp: it stays over the preset's
-    over = {"render.width_px": 64, "render.height_px": 54}
-    assert q["overridden"] == (over if own == QUALITY_PRESETS["dataset"]["spp"] else dict(over, **{"render.spp": own}))
+    assert q["preset"] == "dataset" and q["overridden"] == {"render.width_px": 64, "render.height_px": 54}
     assert q["measured"] is None and cap.metadata["denoise"]["method"] == QUALITY_PRESETS["dataset"]["denoise"]
-    assert cap.metadata["spp"] == own
+    assert cap.metadata["spp"] == QUALITY_PRESETS["dataset"]["spp"]
     assert "set over it" in describe(q)
 
 
-def test_a_sweep_names_its_quality_in_the_readme_and_every_sidecar(cli, default_scene, scene_file, tmp_path):
+def test_a_sweep_names_its_quality_in_the_readme_and_every_sidecar(cli, default_scene, tmp_path):
     import json
     out = tmp_path / "s"
     r = cli(["sweep", "--scene", default_scene, "--objects", "sphere", "--views", "front", "--doses", "0,30",
@@ -97,24 +92,3 @@ def test_a_sweep_names_its_quality_in_the_readme_and_every_sidecar(cli, default_
     for p in (out / "MuS-Polar3D_Mat").glob("*.json"):
         q = json.loads(p.read_text())["quality"]
         assert q["preset"] == "dataset" and q["overridden"]["render.spp"] == 4 and q["measured"] is None
-    # a clean-water count of its own is named
-    out2 = tmp_path / "s2"
-    own = scene_file('[render]\nspp = 4\nclean_spp = 9\n', base=default_scene)
-    r = cli(["sweep", "--scene", own, "--objects", "sphere", "--views", "front", "--doses", "0,30",
-             "--width", "24", "--height", "20", "--out", out2])
-    assert r.exit_code == 0, r.output
-    assert "Render quality: 4 spp (clean water 9), denoiser oidn" in (out2 / "README.md").read_text()
-
-
-def test_clean_water_is_rendered_and_described_at_the_clean_count(variant, quick_spec):
-    from simscatter.capture import capture
-    from simscatter.materials import load_material
-    mat = load_material(quick_spec.object.material)
-    spec = quick_spec.with_overrides({"render.spp": 4, "render.clean_spp": 9})
-    sample, clean = capture(spec, mat, "front", 30.0, k=3, seed=5)
-    assert sample.metadata["spp"] == 4 and clean.metadata["spp"] == 9
-    k0, _ = capture(spec, mat, "front", 0.0, k=0, seed=5)   # the clean capture of an object-view
-    assert k0.metadata["spp"] == 9
-    assert np.array_equal(k0.images, clean.images)          # the same render, whichever way it is made
-    named, named_clean = capture(spec, mat, "front", 30.0, k=3, seed=5, spp=4)   # an spp named renders both
-    assert named.metadata["spp"] == named_clean.metadata["spp"] == 4

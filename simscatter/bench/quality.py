@@ -37,7 +37,7 @@ PASS_DOSES_ML = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0)
 #: the test renders' seeds: every figure is their mean, with its standard error over them
 TEST_SEEDS = (77, 78)
 #: the sample counts tried; each render is then taken as it is and through each denoiser variant
-SPPS = (1, 4, 9, 16, 64, 256)
+SPPS = (1, 4, 16, 64, 256)
 #: (OIDN 2.5.1 on the CPU gives "balanced" the same output as "high", bit for bit: not listed)
 DENOISERS = ("off", "oidn four high", "oidn four fast", "oidn three high", "oidn three fast")
 #: the "dataset" bar: S0 error on the object <= 3x sensor at every dose, DoP error, AoP bias
@@ -110,26 +110,14 @@ def _mean_and_se(runs: list[dict]) -> dict:
     return out
 
 
-def setting_name(spp: int, den: str, preview: bool = False, clean_spp: int | None = None) -> str:
-    """A setting's label: "16 spp, oidn four fast", "9 spp (clean water 16), oidn four high", with
-    " (preview size)" for the preview's frame."""
-    clean = f" (clean water {clean_spp})" if clean_spp not in (None, spp) else ""
-    return f"{spp} spp{clean}, {den}" + (" (preview size)" if preview else "")
-
-
 def _evaluate(windows, settings, gain, noise, log, seeds=TEST_SEEDS) -> dict:
     """{setting label: {window: {dose: {region: figures}}}}: each figure the mean over ``seeds``
-    with its standard error (``*_se``). ``settings``: label -> (spp, denoiser, preview, clean_spp);
-    a setting whose clean_spp differs from its spp takes clean water from that count's renders."""
+    with its standard error (``*_se``)."""
     refs = {w.name: R.load(w.name) for w in windows}
     runs = {label: {} for label in settings}
     by_spp = {}
-    for label, (spp, den, preview, clean_spp) in settings.items():
-        if clean_spp == spp:
-            by_spp.setdefault((spp, preview), []).append((label, den, None))
-        else:
-            by_spp.setdefault((spp, preview), []).append((label, den, False))
-            by_spp.setdefault((clean_spp, preview), []).append((label, den, True))
+    for label, (spp, den, preview) in settings.items():
+        by_spp.setdefault((spp, preview), []).append((label, den))
     size = {f"render.{k}": v for k, v in QUALITY_PRESETS["preview"].items() if k in ("width_px", "height_px")}
     for (spp, preview), labels in by_spp.items():
         for w in windows:
@@ -138,15 +126,13 @@ def _evaluate(windows, settings, gain, noise, log, seeds=TEST_SEEDS) -> dict:
             for seed in seeds:
                 raw, cpu, (x, y) = _crop_renders(w, spp, seed, size if preview else None, full_frame=preview)
                 log(f"  {w.name}: {spp} spp{' (preview size)' if preview else ''}, seed {seed}: {cpu:.0f} CPU s")
-                for label, den, clean in labels:   # clean: None every dose, True clean water only, False turbid only
+                for label, den in labels:
                     per = runs[label].setdefault(w.name, {})
                     for d, img in raw.items():
-                        if clean is not None and clean != (d == 0):
-                            continue
                         test = _denoise(img, den)[y: y + hh, x: x + ww]
                         per.setdefault(f"{d:g}", []).append(_figures(test, ref, ref.dose_index(d), gain, noise))
-    return {label: {w: {d: {r: _mean_and_se([f[r] for f in per[d]]) for r in ("object", "backdrop")}
-                        for d in sorted(per, key=float)} for w, per in by_w.items()} for label, by_w in runs.items()}
+    return {label: {w: {d: {r: _mean_and_se([f[r] for f in fs]) for r in ("object", "backdrop")}
+                        for d, fs in per.items()} for w, per in by_w.items()} for label, by_w in runs.items()}
 
 
 def _worst(per_window: dict) -> dict:
@@ -231,33 +217,29 @@ def _timed_capture(spec, material, warm=None):
     return sample, time.perf_counter() - t0, write_s
 
 
-def capture_minutes(costs: dict, spp: int, den: str, clean_spp: int | None = None) -> float:
-    """Minutes of one full-size capture (clean at ``clean_spp`` (default ``spp``) + 30 ml sample +
-    the rest, two denoiser calls)."""
-    probe = costs["spp_probe"]
-    s = costs["clean_s"] * (clean_spp or spp) / probe + costs["turbid_s"] * spp / probe + costs["fixed_s"]
+def capture_minutes(costs: dict, spp: int, den: str) -> float:
+    """Minutes of one full-size capture (clean + 30 ml sample + the rest, two denoiser calls)."""
+    scale = spp / costs["spp_probe"]
+    s = (costs["clean_s"] + costs["turbid_s"]) * scale + costs["fixed_s"]
     if den != "off":
         s += 2 * costs["denoise_s"][den]
     return s / 60.0
 
 
-def twin_hours(costs: dict, spp: int, den: str, object_views: int = 121, doses: int = 7,
-               clean_spp: int | None = None) -> float:
-    """Hours of the full twin: per object-view a clean render (at ``clean_spp``, default ``spp``)
-    and one pass over the turbid doses; per sample half the fixed part of a (two-sample) capture and
-    one denoiser call."""
-    probe = costs["spp_probe"]
-    per_view = (costs["clean_s"] * (clean_spp or spp) + costs["pass_s"] * spp) / probe + doses * costs["fixed_s"] / 2
+def twin_hours(costs: dict, spp: int, den: str, object_views: int = 121, doses: int = 7) -> float:
+    """Hours of the full twin: per object-view a clean render and one pass over the turbid doses; per
+    sample half the fixed part of a (two-sample) capture and one denoiser call."""
+    scale = spp / costs["spp_probe"]
+    per_view = (costs["clean_s"] + costs["pass_s"]) * scale + doses * costs["fixed_s"] / 2
     if den != "off":
         per_view += doses * costs["denoise_s"][den]
     return object_views * per_view / 3600.0
 
 
-def _preset_setting(name: str) -> tuple[int, str, bool, int]:
-    """(spp, denoiser, preview size, clean-water spp) of a quality preset."""
+def _preset_setting(name: str) -> tuple[int, str, bool]:
     p = QUALITY_PRESETS[name]
     den = "off" if p.get("denoise", "off") == "off" else f"oidn {p['denoise_images']} {p['denoise_quality']}"
-    return p["spp"], den, p.get("width_px", 0) > 0, p.get("clean_spp") or p["spp"]
+    return p["spp"], den, p.get("width_px", 0) > 0
 
 
 def run(args, log=print) -> dict:
@@ -280,10 +262,11 @@ def run(args, log=print) -> dict:
     from ..render.scene import sampler_spp
     # the counts the scene's sampler takes (stratified rounds 8 to 9, 12 to 16): what is rendered is named
     spps = sorted({sampler_spp(base.render.sampler, s) for s in (args.quality_spps or SPPS)})
-    settings = {setting_name(spp, den): (spp, den, False, spp) for spp in spps for den in DENOISERS}
+    settings = {f"{spp} spp, {den}": (spp, den, False) for spp in spps for den in DENOISERS}
     for name in ("preview", "dataset", "reference"):
-        spp, den, preview, clean_spp = _preset_setting(name)
-        settings.setdefault(setting_name(spp, den, preview, clean_spp), (spp, den, preview, clean_spp))
+        spp, den, preview = _preset_setting(name)
+        label = f"{spp} spp, {den}" + (" (preview size)" if preview else "")
+        settings.setdefault(label, (spp, den, preview))
     log(f"## Quality against converged references ({info.variant}, {info.threads} threads)\n")
     res = _evaluate(windows, settings, gain, noise, lambda m: log(m))
     costs = _full_size_costs(args.quality_probe_spp, lambda m: log(m))
@@ -302,8 +285,8 @@ def run(args, log=print) -> dict:
         "AoP bias obj / bd deg | min per full-size capture |")
     log("|---|---|---|---|---|---|---|---|---|---|---|---|")
     summary = {}
-    for label, (spp, den, preview, clean_spp) in settings.items():
-        minutes = (None if preview else capture_minutes(costs, spp, den, clean_spp))
+    for label, (spp, den, preview) in settings.items():
+        minutes = (None if preview else capture_minutes(costs, spp, den))
         for d in R.DOSES_ML:
             key = f"{d:g}"
             fs = [res[label][w.name][key] for w in windows]
@@ -323,9 +306,9 @@ def run(args, log=print) -> dict:
                 f"{worst('object', 's0_bias', '+.2f', True, 100)}% / {worst('backdrop', 's0_bias', '+.2f', True, 100)}% | "
                 f"{worst('object', 'dop_bias', '+.4f', True)} / {worst('backdrop', 'dop_bias', '+.4f', True)} | "
                 f"{worst('object', 'aop_bias_deg', '+.1f', True)} / {worst('backdrop', 'aop_bias_deg', '+.1f', True)} | {mcell} |")
-        summary[label] = {"spp": spp, "clean_spp": clean_spp, "denoise": den, "preview": preview,
-                          "worst": _worst(res[label]), "minutes_per_full_size_capture": minutes,
-                          "twin_hours": None if preview else twin_hours(costs, spp, den, clean_spp=clean_spp)}
+        summary[label] = {"spp": spp, "denoise": den, "preview": preview, "worst": _worst(res[label]),
+                          "minutes_per_full_size_capture": minutes,
+                          "twin_hours": None if preview else twin_hours(costs, spp, den)}
     log("")
     ok = [(s["minutes_per_full_size_capture"], lab) for lab, s in summary.items()
           if not s["preview"] and meets_dataset_bar(s["worst"])]
@@ -341,9 +324,9 @@ def run(args, log=print) -> dict:
     log("")
     presets = {}
     for name in ("preview", "dataset", "reference"):
-        label = setting_name(*_preset_setting(name))
+        spp, den, preview = _preset_setting(name)
+        label = f"{spp} spp, {den}" + (" (preview size)" if preview else "")
         s = summary[label]
-        preview = s["preview"]
         minutes = s["minutes_per_full_size_capture"]
         frame = "full-size"
         if preview:

@@ -135,8 +135,7 @@ def write_readme(out: Path, plan: Plan, records: dict[str, dict], counts: dict[s
         from ..quality import describe, preset_entry
         spec = load_scene(plan.jobs[0].scene_path).with_overrides(d.get("overrides", {}))
         r = spec.render
-        lines += [f"Render quality: {r.spp} spp" + (f" (clean water {r.clean_samples})" if r.clean_samples != r.spp else "")
-                  + f", denoiser {r.denoise}"
+        lines += [f"Render quality: {r.spp} spp, denoiser {r.denoise}"
                   + (f" ({r.denoise_images} analyzer images, {r.denoise_quality})" if r.denoise != "off" else "")
                   + f"; {describe(preset_entry(spec))} (each sidecar's `quality` and `denoise`).", ""]
     if plan.mode == "sweep":
