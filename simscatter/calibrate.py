@@ -57,12 +57,17 @@ roughly, and a heavy-tailed render can be off by more than their difference says
 renders at :data:`SURROGATE_SPP`.
 
 ``scipy.optimize.least_squares`` fits the identifiable parameters (log-parametrised), twice (the
-surrogate's error read at the start, then at the first solution); the uncertainties are the
-Jacobian's (J^T J)^-1 scaled by the reduced chi^2 where it exceeds 1 (never shrunk below the
-sigmas). Identifiability is read off the singular values of the Jacobian in all four parameters: the
-gain multiplies both radiances, so exposure_gain x radiance and exposure_gain x ceiling_radiance are
-all the data fixes (a null direction of the Jacobian); the gain is held at the scene's value and the
-radiances are reported for it.
+surrogate's error read at the start, then at the first solution), with a robust loss on the
+residuals in units of their sigma (:data:`LOSS`, :data:`LOSS_SCALE`): quadratic below the scale,
+linear beyond, so that a statistic the surrogate cannot match (a denoised capture's darkened
+highlights on a small glazed object, an object of the wrong material) pulls on the fit with its size,
+not with its square, while the others agree. The uncertainties are the inverse of the loss's
+Gauss-Newton Hessian, J_r^T J_r (scipy's Jacobian reweighted by the loss: a statistic treated as an
+outlier informs it less), scaled by the reduced chi^2 of the plain residuals where that exceeds 1
+(never shrunk below the sigmas). Identifiability is read off the singular values of the Jacobian in
+all four parameters: the gain multiplies both radiances, so exposure_gain x radiance and
+exposure_gain x ceiling_radiance are all the data fixes (a null direction of the Jacobian); the gain
+is held at the scene's value and the radiances are reported for it.
 
 Not fitted (held at the scene's values, named in the output): the tank, the backdrop, the ceiling's
 height and size, the objects' materials (given or the scene's). Each object is rendered with the
@@ -72,10 +77,10 @@ by the scene's object, which the output warns about (its object statistics are t
 it warns when the fit's residuals say the twin does not explain the data (:func:`fit_warnings`).
 The data's own noise is not modelled: a capture's noise on a mean over hundreds of pixels is small
 against the sigmas, but a twin-made capture at the ``dataset`` preset (16 spp, denoised) carries
-Monte Carlo scatter and the denoiser's bias on glossy objects in turbid water, which the fit cannot
-tell from the medium: at 96x80 a small glazed object's turbid-to-clean ratio is 3-4 % low at 20 ml
-and 7 % at 60 ml against a 256-spp render, and the fitted concentration 2-8 % low on such sets; at
-288x240, where the object covers 9x the pixels, 2-3 % low (BENCHMARKS.md "Calibration").
+Monte Carlo scatter and the denoiser's bias on glossy objects in turbid water: at 96x80 a small
+glazed object's turbid-to-clean ratio is 3-4 % low at 20 ml and 7 % at 60 ml against a 256-spp
+render. Least squares took that for less emulsion (up to 7.6 % on bench --calibration's sets); the
+robust loss keeps every constant of its six sets within 4.9 % (BENCHMARKS.md "Calibration").
 """
 from __future__ import annotations
 
@@ -115,6 +120,14 @@ SIGMA_RATIO = 0.01
 SIGMA_AOP_DEG = 2.0
 #: the AoP enters only where the background's DoP is at least this (below, the angle is noise)
 AOP_MIN_DOP = 0.03
+#: the fit's loss (``scipy.optimize.least_squares``) on the residuals in units of their sigma, and
+#: its scale: quadratic below LOSS_SCALE sigma, linear beyond. Least squares let one biased statistic
+#: set the fit: on bench --calibration's sets A-C at the ``dataset`` preset (96x80) the worst constant
+#: was 7.6 % off and 6 of 9 within their 1-sigma (4.9 %, 8 of 9 with this loss). The scale was chosen
+#: on those sets from 0.3, 0.5, 0.7, 1 and 2 (soft_l1; cauchy and huber tried too) and checked on sets
+#: D-F, made afterwards with other hidden constants and seeds (BENCHMARKS.md "Calibration")
+LOSS = "soft_l1"
+LOSS_SCALE = 0.5
 #: a singular value below this fraction of the largest: a non-identifiable direction
 NULL_RTOL = 1e-6
 #: the surrogate's samples per pixel. On three twin-made sets rendered converged (256 spp, no
@@ -724,9 +737,10 @@ def _jacobian_log(table, stats, observed, p, water, extra=None, h=1e-4) -> np.nd
     return np.stack(cols, axis=1)
 
 
-def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) -> Fit:
-    """Least squares over log(concentration_scale), log(radiance), log(ceiling_radiance); the exposure
-    gain held (degenerate with the radiances), the Jacobian's null directions reported."""
+def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple, loss: str = LOSS) -> Fit:
+    """A robust fit (``loss`` with scale LOSS_SCALE; "linear": least squares) over log(concentration_scale),
+    log(radiance), log(ceiling_radiance); the exposure gain held (degenerate with the radiances), the
+    Jacobian's null directions reported."""
     from scipy.optimize import least_squares
 
     water = spec.water_volume_ml
@@ -762,13 +776,13 @@ def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) ->
     for _ in range(2):
         extra = surrogate_sigma(table, stats, full(x), water, observed)
         res = least_squares(lambda x: _vector(table, stats, observed, full(x), water, extra), x, bounds=(lo, hi),
-                            x_scale=1.0, diff_step=1e-4, method="trf")
+                            x_scale=1.0, diff_step=1e-4, method="trf", loss=loss, f_scale=LOSS_SCALE)
         x, nfev = res.x, nfev + res.nfev
     p = full(res.x)
     r = res.fun
     dof = max(len(r) - len(free), 1)
     chi2 = float(r @ r / dof)
-    J = res.jac
+    J = res.jac   # reweighted by the loss (the robust cost's Gauss-Newton Hessian is J^T J)
     sig = {k: None for k in PARAMS}
     try:
         cov = np.linalg.inv(J.T @ J) * max(chi2, 1.0)  # inflated where the residuals exceed the sigmas, never shrunk
@@ -788,8 +802,9 @@ def fit(spec: SceneSpec, stats: DataStats, table: Table, scale_bounds: tuple) ->
                fitted=tuple(PARAMS[i] for i in free), held=held, null_directions=nulls,
                singular_values=(sv / sv[0]).tolist(), residuals=resid, chi2_reduced=chi2,
                rms_weighted=float(np.sqrt(np.mean(r ** 2))), table=table, stats=stats,
-               optimizer=f"scipy.optimize.least_squares (trf), twice, {nfev} evaluations, status {res.status}: "
-                         f"{res.message}", scale_bounds=tuple(scale_bounds), water_ml=water)
+               optimizer=f"scipy.optimize.least_squares (trf, loss {loss}, scale {LOSS_SCALE:g} sigma), twice, "
+                         f"{nfev} evaluations, status {res.status}: {res.message}",
+               scale_bounds=tuple(scale_bounds), water_ml=water)
 
 
 def calibrate(spec: SceneSpec, folder, *, scale_range: float = 3.0, n_nodes: int = 9, width_px: int = 64,

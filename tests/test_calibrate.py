@@ -299,3 +299,54 @@ def test_a_surrogate_given_for_other_object_views_is_refused(real, default_scene
                       height_px=8, spp=1, seed=0)
     with pytest.raises(ValueError, match="other object-views"):
         cal.calibrate(spec, real, doses="real", materials=real / "materials.csv", table=other, log=lambda m: None)
+
+
+def _made_up_set(spec, n_views=4):
+    """A surrogate of made-up smooth statistics (no render) and data predicted from it at hidden
+    constants: per light, the backdrop's veil rises with the dilution and the object's light falls;
+    only the panel polarizes the veil and lights the top more than the bottom."""
+    water = spec.water_volume_ml
+    q = np.linspace(0.0, cal.dilution(3 * spec.medium.concentration_scale, 60.0, water), 9)
+    u = q / q[-1]
+    att = np.exp(-1.5 * u)
+    per_light = {"env": [0.3 + 0.5 * u, 0 * u, 0 * u, 0.3 + 0.5 * u, 0.3 + 0.5 * u, 0.5 * att + 0.2 * u,
+                         0.5 * att + 0.2 * u, 0.5 * att + 0.2 * u],
+                 "panel": [0.1 + 0.4 * u, 0.02 + 0.08 * u, 0.01 + 0.03 * u, 0.14 + 0.5 * u, 0.08 + 0.3 * u,
+                           0.8 * att + 0.25 * u, 1.0 * att + 0.3 * u, 0.6 * att + 0.2 * u]}
+    lin = {(f"Obj{i}", "front"): {light: np.stack(cols, axis=1) * (1.0 + 0.15 * i) for light, cols in per_light.items()}
+           for i in range(n_views)}
+    table = cal.Table(q_nodes=q, lin=lin, shapes={}, width_px=64, height_px=54, spp=64, seed=0)
+    doses = {0: 0.0, 2: 20.0, 4: 40.0, 6: 60.0}
+    views = [cal.ViewStats(o, v, lin={k: np.zeros(len(cal.LINEAR)) for k in doses}) for o, v in lin]
+    stats = cal.DataStats("made-up", views, doses, [], 0.0)
+    true = np.array([1.3 * spec.medium.concentration_scale, 1.2 * spec.lighting.radiance,
+                     0.8 * spec.lighting.ceiling_radiance, spec.camera.exposure_gain])
+    pred = cal.predict(table, stats, true, water)
+    for v in views:
+        v.lin = {k: pred[(v.object, v.view)][k].copy() for k in doses}
+    return table, stats, true
+
+
+@pytest.mark.parametrize("corrupt", [False, True])
+def test_one_biased_statistic_does_not_set_the_fit(default_scene, corrupt):
+    """The fit's robust loss: exact data are recovered exactly, as by least squares; with one object's
+    60 ml turbid-to-clean ratio 15 % low (as a denoiser darkens a small glazed object's highlights)
+    least squares moves the concentration by percent, the robust fit much less."""
+    from simscatter.config import load_scene
+    spec = load_scene(default_scene)
+    table, stats, true = _made_up_set(spec)
+    if corrupt:
+        stats.views[0].lin[6][cal._I["obj_s0"]] *= 0.85
+    s0 = spec.medium.concentration_scale
+    errs = {}
+    for loss in ("linear", cal.LOSS):
+        f = cal.fit(spec, stats, table, (s0 / 3, s0 * 3), loss=loss)
+        errs[loss] = np.array([f.values[k] / t - 1 for k, t in zip(cal.PARAMS[:3], true)])
+        assert f"loss {loss}" in f.optimizer
+    print({k: np.round(100 * e, 3) for k, e in errs.items()})
+    if not corrupt:
+        for e in errs.values():
+            assert np.abs(e).max() < 1e-3
+    else:
+        assert np.abs(errs["linear"][0]) > 0.01
+        assert np.abs(errs[cal.LOSS]).max() < 0.25 * np.abs(errs["linear"]).max()

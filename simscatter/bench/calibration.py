@@ -1,4 +1,4 @@
-"""``python -m simscatter.bench --calibration``: ``simscatter calibrate`` on three twin-made "real" sets
+"""``python -m simscatter.bench --calibration``: ``simscatter calibrate`` on six twin-made "real" sets
 whose constants are hidden (BENCHMARKS.md "Calibration").
 
 Each set is a sweep of a resin sphere and a procedural sculpture (``procedural:sculpture:7``, standing
@@ -17,13 +17,17 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-#: hidden constants per set (the scene's: concentration_scale 0.04, radiance 0.3, ceiling_radiance 5.0)
+#: hidden constants per set (the scene's: concentration_scale 0.04, radiance 0.3, ceiling_radiance 5.0).
+#: The fit's loss scale (``calibrate.LOSS_SCALE``) was chosen on A-C; D-F were made afterwards to check it
 SETS = {"A": {"medium.concentration_scale": 0.052, "lighting.radiance": 0.39, "lighting.ceiling_radiance": 3.8},
         "B": {"medium.concentration_scale": 0.031, "lighting.radiance": 0.22, "lighting.ceiling_radiance": 6.3},
-        "C": {"medium.concentration_scale": 0.047, "lighting.radiance": 0.24, "lighting.ceiling_radiance": 4.2}}
+        "C": {"medium.concentration_scale": 0.047, "lighting.radiance": 0.24, "lighting.ceiling_radiance": 4.2},
+        "D": {"medium.concentration_scale": 0.036, "lighting.radiance": 0.34, "lighting.ceiling_radiance": 5.6},
+        "E": {"medium.concentration_scale": 0.058, "lighting.radiance": 0.27, "lighting.ceiling_radiance": 4.6},
+        "F": {"medium.concentration_scale": 0.043, "lighting.radiance": 0.41, "lighting.ceiling_radiance": 3.4}}
 #: per set: the data's global seed and the surrogate's (it renders with that one and the next): no two
 #: sets share their Monte Carlo or sensor noise
-SEEDS = {"A": (11, 0), "B": (21, 10), "C": (31, 20)}
+SEEDS = {"A": (11, 0), "B": (21, 10), "C": (31, 20), "D": (41, 30), "E": (51, 40), "F": (61, 50)}
 #: how the "real" data is rendered: the twin's shipped preset at two frame sizes, and converged
 #: without a denoiser
 SMALL_PX, LARGE_PX = {"render.width_px": 96, "render.height_px": 80}, {"render.width_px": 288, "render.height_px": 240}

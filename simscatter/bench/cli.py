@@ -424,7 +424,7 @@ def parser() -> ArgumentParser:
                     help="--quality: write render/data/quality.json and denoise_bias.json (what later sidecars quote); "
                          "--quality-reference: write the windows into render/data/")
     ap.add_argument("--calibration", action="store_true",
-                    help="calibrate on three twin-made sets with hidden constants (a sphere and a glazed sculpture)")
+                    help="calibrate on six twin-made sets with hidden constants (a sphere and a glazed sculpture)")
     ap.add_argument("--object-view", action="store_true",
                     help="one full-size object-view of the default rig (clean + 10-60 ml), stage by stage")
     ap.add_argument("--pretrain", action="store_true",
