@@ -132,7 +132,7 @@ LOSS_SCALE = 0.5
 NULL_RTOL = 1e-6
 #: the surrogate's samples per pixel. On three twin-made sets rendered converged (256 spp, no
 #: denoiser, as a real capture has no render error) 16 spp left the worst constant 8.0 % off and 6 of
-#: 9 within their 1-sigma; 64 spp: 2.0 %, 8 of 9 (BENCHMARKS.md "Calibration"), for 3x the time
+#: 9 within their 1-sigma; 64 spp: 2.0 %, 8 of 9 (least squares; docs/experiments.md), for 3x the time
 SURROGATE_SPP = 64
 #: a fitted parameter whose relative 1-sigma exceeds this is reported as poorly constrained
 WEAK_REL = 0.2
