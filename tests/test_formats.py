@@ -275,20 +275,23 @@ def test_mat_bytes_per_pixel_is_what_a_sample_holds(tmp_path):
     assert nbytes == MAT_BYTES_PER_PX * 12 * 10
 
 
-def test_the_mat_writer_is_matlab_v5_as_scipy_writes_it_at_any_zlib_level():
-    """At zlib level 6 the .mat writer's bytes are scipy's compressed savemat (its timestamp aside);
-    at the level it uses, scipy reads back every array as it reads scipy's own file (a bool as uint8)."""
-    from simscatter.writers.mus_polar3d import _MAT_HEADER, MAT_ZLIB_LEVEL, mat_v5_bytes
+def test_the_mat_writer_is_matlab_v5_as_scipy_writes_it_and_reads_back_exactly():
+    """With zlib at level 6 the .mat writer's bytes are scipy's compressed savemat (its timestamp
+    aside); with the ISA-L deflate it uses, other bytes that scipy reads back as it reads its own file
+    (a bool as uint8), and the same bytes on a second call."""
+    from simscatter.writers.mus_polar3d import _MAT_HEADER, mat_v5_bytes
     rng = np.random.default_rng(1)
-    arrays = {"images": rng.uniform(0, 1, (7, 9, 4)).astype(np.float32), "mask": rng.uniform(0, 1, (7, 9)) > 0.5,
-              "I_Normal_gt": rng.integers(0, 255, (7, 9, 3), dtype=np.uint8), "depth": rng.uniform(0, 1, (7, 9))}
+    arrays = {"images": rng.uniform(0, 1, (70, 90, 4)).astype(np.float32), "mask": rng.uniform(0, 1, (70, 90)) > 0.5,
+              "I_Normal_gt": rng.integers(0, 255, (70, 90, 3), dtype=np.uint8), "depth": rng.uniform(0, 1, (70, 90))}
     buf = io.BytesIO()
     scipy.io.savemat(buf, arrays, do_compression=True, format="5")
     ref = bytearray(buf.getvalue())
     ref[:116] = _MAT_HEADER.ljust(116, b" ")
-    assert mat_v5_bytes(arrays, level=6, threads=2) == bytes(ref)
-    assert MAT_ZLIB_LEVEL != 6 and mat_v5_bytes(arrays) != bytes(ref)
-    back, own = scipy.io.loadmat(io.BytesIO(mat_v5_bytes(arrays))), scipy.io.loadmat(io.BytesIO(bytes(ref)))
+    assert mat_v5_bytes(arrays, zlib_level=6, threads=2) == bytes(ref)
+    ours = mat_v5_bytes(arrays)
+    assert ours != bytes(ref) and mat_v5_bytes(arrays, threads=1) == ours
+    assert len(ours) < 0.9 * sum(v.nbytes for v in arrays.values())  # it does compress
+    back, own = scipy.io.loadmat(io.BytesIO(ours)), scipy.io.loadmat(io.BytesIO(bytes(ref)))
     for k, v in arrays.items():
         assert back[k].dtype == own[k].dtype and np.array_equal(back[k], v), k
 

@@ -86,7 +86,7 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
             return _record(s, "failed", time.perf_counter() - since, error=_error(exc))
 
     # Each sample is written on a thread while the next one is made (the renderer's and the
-    # denoiser's threads leave a core idle in the writer's zlib, PNG and hashing work). Every record
+    # denoiser's threads leave a core idle in the writer's deflate, PNG and hashing work). Every record
     # goes through that one thread, so records are emitted (journaled) in render order, each as soon
     # as its sample's files are in place. At most WRITES_IN_FLIGHT samples are with the writer (the
     # memory bound: one being written while the next is made).

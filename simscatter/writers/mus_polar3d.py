@@ -73,10 +73,13 @@ def to_u8(x: np.ndarray) -> np.ndarray:
     return np.round(np.clip(x, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
-#: zlib level of the .mat's compressed variables. On a full-size sample (1224x1024; BENCHMARKS.md
-#: "The full twin, measured") level 1 gives 100.5 MB in 2.9 s of CPU, scipy's default 6 98.7 MB in
-#: 7.4 s: noisy float32 mantissas hardly compress, so a higher level buys 2% for 2.5x the time
-MAT_ZLIB_LEVEL = 1
+#: deflate level of the .mat's compressed variables, by ISA-L (Intel's Intelligent Storage
+#: Acceleration Library, through python-isal; levels 0-3), whose zlib streams any inflater reads.
+#: On a full-size sample (1224x1024, 165.4 MB before compression; BENCHMARKS.md "The full twin,
+#: measured") ISA-L level 2 gives 101.1 MB in 0.41 s of CPU, zlib level 1 100.7 MB in 3.08 s and
+#: scipy's zlib level 6 98.8 MB in 8.9 s: noisy float32 mantissas hardly compress, so the fastest
+#: deflate that keeps the size wins
+MAT_DEFLATE_LEVEL = 2
 #: MATLAB v5 data type of a compressed element (MAT-File Format, MathWorks, 2023, Table 1-1)
 _MI_COMPRESSED = 15
 
@@ -86,23 +89,34 @@ def mat_bytes(cap) -> bytes:
     return mat_v5_bytes(mat_arrays(cap))
 
 
-def mat_v5_bytes(arrays: dict, level: int = MAT_ZLIB_LEVEL, threads: int = 2) -> bytes:
-    """``arrays`` as a MATLAB v5 file whose every variable is one zlib-compressed element
-    (miCOMPRESSED, level ``level``), as ``scipy.io.savemat(do_compression=True)`` writes them (at
-    level 6 the bytes are equal), the elements compressed on ``threads`` threads (zlib releases the
-    GIL). The header's descriptive text is fixed (no timestamp)."""
+def mat_v5_bytes(arrays: dict, level: int | None = MAT_DEFLATE_LEVEL, threads: int = 2,
+                 zlib_level: int | None = None) -> bytes:
+    """``arrays`` as a MATLAB v5 file whose every variable is one compressed element (miCOMPRESSED,
+    a zlib stream), as ``scipy.io.savemat(do_compression=True)`` writes them, deflated by ISA-L at
+    ``level`` or, given ``zlib_level``, by zlib at that level (at 6 the bytes are scipy's), the
+    elements compressed on ``threads`` threads (both release the GIL). The header's descriptive
+    text is fixed (no timestamp). ISA-L's bytes are the same run after run on one machine; another
+    CPU may choose other kernels and other (equally valid) bytes."""
     import struct
     import zlib
     from concurrent.futures import ThreadPoolExecutor
+
+    from isal import isal_zlib
 
     def element(name):  # one variable's miMATRIX element, uncompressed: savemat's bytes after the header
         buf = io.BytesIO()
         scipy.io.savemat(buf, {name: arrays[name]}, do_compression=False, format="5")
         return buf.getbuffer()[128:]
 
+    if zlib_level is None:
+        def deflate(name):
+            return isal_zlib.compress(element(name), level)
+    else:
+        def deflate(name):
+            return zlib.compress(element(name), zlib_level)
     names = list(arrays)
     with ThreadPoolExecutor(max(1, threads)) as pool:
-        packed = list(pool.map(lambda n: zlib.compress(element(n), level), names))
+        packed = list(pool.map(deflate, names))
     header = io.BytesIO()
     scipy.io.savemat(header, {}, format="5")
     head = bytearray(header.getvalue()[:128])
