@@ -59,7 +59,8 @@ def test_object_view_bench_reports_every_stage_and_a_total_that_holds_them(capsy
         assert stage in rows, out
     write_s = float(re.search(r"\| write \(7 samples; CPU s\) \| ([0-9.]+) \(", out).group(1))
     total_s = float(re.search(r"\| \*\*total \(CPU s\)\*\* \| \*\*([0-9.]+) \(", out).group(1))
-    assert abs(sum(map(float, rows.values())) + write_s - total_s) < 0.2   # the stages add up to the total
+    # the stages add up to the total, to the table's rounding (each figure to 0.05 s: the stages, the write, the total)
+    assert abs(sum(map(float, rows.values())) + write_s - total_s) <= 0.05 * (len(rows) + 2) + 1e-9
 
 
 @pytest.mark.slow
