@@ -89,7 +89,7 @@ def mat_bytes(cap) -> bytes:
     return mat_v5_bytes(mat_arrays(cap))
 
 
-def mat_v5_bytes(arrays: dict, level: int | None = MAT_DEFLATE_LEVEL, threads: int = 2,
+def mat_v5_bytes(arrays: dict, level: int = MAT_DEFLATE_LEVEL, threads: int = 2,
                  zlib_level: int | None = None) -> bytes:
     """``arrays`` as a MATLAB v5 file whose every variable is one compressed element (miCOMPRESSED,
     a zlib stream), as ``scipy.io.savemat(do_compression=True)`` writes them, deflated by ISA-L at
