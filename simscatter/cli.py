@@ -439,6 +439,9 @@ def _finish(summary, out_dir, executor) -> None:
     if summary.failed:
         click.echo(f"simscatter: {summary.failed} of {summary.total} samples failed: see {Path(out_dir) / 'manifest.csv'}",
                    err=True)
+        if summary.no_space:
+            click.echo(f"simscatter: {summary.no_space} of them did not fit on the disk of {out_dir}: free space and "
+                       "rerun the same command to resume", err=True)
         sys.exit(1)
 
 

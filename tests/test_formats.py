@@ -275,6 +275,32 @@ def test_mat_bytes_per_pixel_is_what_a_sample_holds(tmp_path):
     assert nbytes == MAT_BYTES_PER_PX * 12 * 10
 
 
+@pytest.mark.parametrize("mosaic,exr,separate", [(False, False, False), (True, True, True)])
+def test_sample_bytes_bound_holds_for_incompressible_data(tmp_path, mosaic, exr, separate):
+    """What a sweep checks the free space against (sample_bytes_bound) is at least what a sample of
+    pure noise writes, every file counted; less its fixed allowance it is within 1.3x of that."""
+    from simscatter.capture import Capture
+    from simscatter.render.groundtruth import GroundTruth
+    from simscatter.writers.mus_polar3d import SAMPLE_OVERHEAD_BYTES, sample_bytes_bound, write_sample
+    h, w = 96, 120
+    rng = np.random.default_rng(5)
+    mask = rng.uniform(size=(h, w)) < 0.5
+    normal = rng.normal(size=(h, w, 3))
+    normal = (normal / np.linalg.norm(normal, axis=-1, keepdims=True)).astype(np.float32)
+    gt = GroundTruth(mask, normal, rng.uniform(0.1, 0.9, (h, w)).astype(np.float32))
+    noise = lambda *shape: rng.uniform(0.0, 1.0, shape).astype(np.float32)  # noqa: E731
+    meta = {"material": {"ior": 1.5}, "scene": {"tank": {"water_ior": 1.333}},
+            **({"sensor": {"mosaic": "png12"}} if mosaic else {})}
+    cap = Capture("Noise_front_1", noise(h, w, 4), noise(h, w, 4), gt, meta,
+                  raw=noise(2 * h, 2 * w) if mosaic else None, stokes=noise(h, w, 4) if exr else None,
+                  separation={"I_diffuse_render": noise(h, w, 4), "I_specular_render": noise(h, w, 4)} if separate else None)
+    write_sample(tmp_path, cap, exr=exr)
+    written = sum(p.stat().st_size for p in tmp_path.rglob("*") if p.is_file())
+    bound = sample_bytes_bound(w, h, mosaic=mosaic, exr=exr, separate=separate)
+    assert written <= bound
+    assert bound - SAMPLE_OVERHEAD_BYTES <= 1.3 * written
+
+
 def test_the_mat_writer_is_matlab_v5_as_scipy_writes_it_and_reads_back_exactly():
     """With zlib at level 6 the .mat writer's bytes are scipy's compressed savemat (its timestamp
     aside); with the ISA-L deflate it uses, other bytes that scipy reads back as it reads its own file

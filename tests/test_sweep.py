@@ -516,6 +516,41 @@ def test_fixing_a_failed_mesh_and_rerunning_finishes_the_sweep(tmp_path, variant
     assert r.exit_code == 2 and "holds a sweep with other inputs" in r.output and "ball.ply" in r.output, r.output
 
 
+def test_a_full_disk_fails_the_rest_unrendered_and_a_rerun_finishes(reference, tmp_path, monkeypatch, run_sweep):
+    """Once the output's disk has no room for an object-view, the jobs left fail in seconds without
+    rendering, say why and how to go on; freeing space and rerunning gives the reference's bytes."""
+    import shutil
+
+    import simscatter.object_view as ov
+    out = tmp_path / "full"
+    real_usage, real_render = shutil.disk_usage, ov.render_object_view
+    renders = []
+
+    def usage(path):   # room for the first object-view only: none once a sample has landed
+        u = real_usage(path)
+        full = any((out / "MuS-Polar3D_Mat").glob("*.mat"))
+        return u._replace(free=0 if full else u.free)
+
+    def counted(*a, **k):
+        renders.append(k.get("label"))
+        return real_render(*a, **k)
+    monkeypatch.setattr(shutil, "disk_usage", usage)
+    monkeypatch.setattr(ov, "render_object_view", counted)
+    r = run_sweep(out)
+    assert r.exit_code == 1, r.output
+    assert len(renders) == 1, renders
+    assert "9 of 12 samples failed" in r.output
+    assert "9 of them did not fit on the disk" in r.output and "rerun the same command to resume" in r.output
+    rows = {row[0]: row for row in _rows(out / "manifest.csv")[1:]}
+    failed = [n for n, row in rows.items() if row[1] == "failed"]
+    assert len(failed) == 9 and all("not enough free space" in rows[n][-1] for n in failed)
+    assert not [p for p in out.rglob("*") if p.name.startswith((".staging-", ".tmp-"))]
+    monkeypatch.undo()
+    r = run_sweep(out)
+    assert r.exit_code == 0 and "3 already done, 9 rendered" in r.output, r.output
+    assert tree(out) == tree(reference)
+
+
 def test_ctrl_c_is_exit_130_and_says_how_to_resume(tmp_path, monkeypatch, cli):
     import simscatter.sweep.run as run_mod
 

@@ -7,6 +7,7 @@ rendered again in memory when needed, with the same seed, hence the same bytes).
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -16,6 +17,7 @@ from .._outdir import refuse_other_kind, remove_leftovers, writing
 from . import layout
 from .plan import Plan
 from .state import Journal, check_plan, touched, verified, write_plan
+from .worker import NO_SPACE
 
 
 class Progress:
@@ -65,6 +67,28 @@ class Summary:
     attempted: int        # samples rendered (or failed) by this run
     seconds: float
     counts: dict
+    no_space: int = 0     # failed samples that did not fit on the output's disk
+
+
+def _no_space(rec: dict) -> bool:
+    """A failed sample that the disk could not hold: not rendered (:func:`worker.check_space`) or its
+    write ran out of space (ENOSPC)."""
+    err = rec.get("error", "")
+    return rec.get("status") != "ok" and (NO_SPACE in err or "No space left on device" in err)
+
+
+def space_line(out: Path, need_bytes: int) -> str:
+    """The free space of ``out``'s file system beside what a run writes at most (and what happens
+    when it does not fit)."""
+    try:
+        free = shutil.disk_usage(out).free
+    except OSError:
+        return "the output's file system does not say how much space it has free"
+    line = f"{free / 1e9:.3g} GB free in {out}"
+    if free < need_bytes:
+        line += (f", less than the {need_bytes / 1e9:.3g} GB all the files may take: an object-view that does not "
+                 "fit is not rendered and its samples fail saying so (free space and rerun to finish)")
+    return line
 
 
 def _base_object(job) -> str:
@@ -97,11 +121,14 @@ def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progr
                 tasks.append((job, skip))
         bar = Progress(len(plan.samples()), resumed, stream) if progress else None
         if tasks and progress:  # what lands; the bar's ETA is measured as samples finish
-            from ..writers.mus_polar3d import size_line
-            spec = tasks[0][0].spec()
+            from ..writers.mus_polar3d import sample_bytes_bound, size_line
+            job0 = tasks[0][0]
+            spec = job0.spec()
             todo = sum(len(j.samples) - len(skip) for j, skip in tasks)
-            w, h = tasks[0][0].crop or (spec.width_px, spec.height_px)
-            bar.stream.write(f"simscatter: {size_line(todo, w, h, spec.render.spp)}\n")
+            w, h = job0.crop or (spec.width_px, spec.height_px)
+            need = todo * sample_bytes_bound(w, h, mosaic=spec.camera.mosaic != "off", exr=job0.exr,
+                                             truth=job0.truth, separate=job0.separate)
+            bar.stream.write(f"simscatter: {size_line(todo, w, h, spec.render.spp)}; {space_line(out, need)}\n")
             bar.stream.flush()
 
         def record_plan():
@@ -131,4 +158,5 @@ def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progr
         layout.write_manifest(out, plan, records)
         layout.write_readme(out, plan, records, counts, command)
     n = len(plan.samples())
-    return Summary(n, len(ok), n - len(ok), resumed, len(records) - resumed, time.perf_counter() - t0, counts)
+    return Summary(n, len(ok), n - len(ok), resumed, len(records) - resumed, time.perf_counter() - t0, counts,
+                   sum(_no_space(r) for r in records.values()))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import time
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -38,6 +39,30 @@ def _error(exc: BaseException) -> str:
 
 #: samples of a job handed to its writer thread and not yet written
 WRITES_IN_FLIGHT = 1
+#: how a sample that was not rendered for want of disk space says so (its record's error)
+NO_SPACE = "not enough free space"
+
+
+class NoSpace(OSError):
+    """The output's file system cannot hold a job's samples: they are not rendered."""
+
+
+def check_space(out: Path, job: Job, spec, n_samples: int) -> None:
+    """Raise :class:`NoSpace` unless the file system of ``out`` has room for ``n_samples`` samples
+    of ``job`` at their upper bound (:func:`simscatter.writers.mus_polar3d.sample_bytes_bound`): a
+    sweep that fills its disk overnight fails the rest in seconds instead of rendering each for
+    minutes and failing its write. A file system that does not report its free space is trusted."""
+    from ..writers.mus_polar3d import sample_bytes_bound
+    w, h = job.crop or (spec.width_px, spec.height_px)
+    need = n_samples * sample_bytes_bound(w, h, mosaic=spec.camera.mosaic != "off", exr=job.exr,
+                                          truth=job.truth, separate=job.separate)
+    try:
+        free = shutil.disk_usage(out).free
+    except OSError:
+        return
+    if free < need:
+        raise NoSpace(f"{NO_SPACE} in {out}: {free / 1e6:.0f} MB free, this object-view's {n_samples} samples "
+                      f"need up to {need / 1e6:.0f} MB; not rendered (free space and rerun the same command to resume)")
 
 
 def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_sample=None) -> list[dict]:
@@ -103,8 +128,9 @@ def run_job(job: Job, out_dir: str, skip=(), threads: int | None = None, on_samp
             writer.submit(fn, *args).add_done_callback(done)
 
         try:
-            set_threads(threads)
             spec = job.spec()
+            check_space(out, job, spec, sum(s.name not in skip for s in job.samples))
+            set_threads(threads)
             mat = load_material(job.material)
             if job.material_params:
                 mat = dataclasses.replace(mat, **dict(job.material_params))

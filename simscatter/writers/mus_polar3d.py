@@ -53,6 +53,27 @@ _MAT_HEADER = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: simscatter"
 MAT_BYTES_PER_PX = 32 * 4 + 3 + 1
 
 
+#: what else one sample may write, at most [bytes per pixel]: its Pol folder's six PNGs (four 8-bit
+#: analyzer images, the mask, 3-channel normals; level-1 deflate grows incompressible data < 1%) and
+#: its object-view's Raw folder, which each sample rewrites (mask, normals PNG, float32 normal EXR)
+FILES_BYTES_PER_PX = 8 + 1 + 3 + 3 * 4
+#: with options [bytes per pixel]: the raw mosaic (2 x 2 sensor pixels per image pixel, 16-bit at
+#: most), ``--exr`` (nine float32 channels), ``--truth`` (seven float32 maps and a bool mask),
+#: ``--separate`` (two more float32 images of 4 channels in the .mat)
+MOSAIC_BYTES_PER_PX, EXR_BYTES_PER_PX, TRUTH_BYTES_PER_PX, SEPARATE_BYTES_PER_PX = 4 * 2, 9 * 4, 7 * 4 + 1, 2 * 4 * 4
+#: a sample's sidecar and its files' headers, at most [bytes]
+SAMPLE_OVERHEAD_BYTES = 1 << 20
+
+
+def sample_bytes_bound(width_px: int, height_px: int, *, mosaic: bool = False, exr: bool = False,
+                       truth: bool = False, separate: bool = False) -> int:
+    """Bytes one sample of ``width_px`` x ``height_px`` images writes at most: its .mat before
+    compression and every other file it lands (a full-size sample: 197 MB; the default rig's write about 106)."""
+    per_px = (MAT_BYTES_PER_PX + FILES_BYTES_PER_PX + MOSAIC_BYTES_PER_PX * mosaic + EXR_BYTES_PER_PX * exr
+              + TRUTH_BYTES_PER_PX * truth + SEPARATE_BYTES_PER_PX * separate)
+    return per_px * width_px * height_px + SAMPLE_OVERHEAD_BYTES
+
+
 def size_line(n_samples: int, width_px: int, height_px: int, spp: int) -> str:
     """What a run will write, said before it: samples, size and the .mat bytes (an upper bound)."""
     per = MAT_BYTES_PER_PX * width_px * height_px / 1e6
