@@ -17,7 +17,7 @@ from .._outdir import refuse_other_kind, remove_leftovers, writing
 from . import layout
 from .plan import Plan
 from .state import Journal, check_plan, touched, verified, write_plan
-from .worker import NO_SPACE
+from .worker import NO_SPACE, bytes_bound
 
 
 class Progress:
@@ -121,13 +121,11 @@ def run_plan(plan: Plan, out_dir: str | Path, executor, command: str = "", progr
                 tasks.append((job, skip))
         bar = Progress(len(plan.samples()), resumed, stream) if progress else None
         if tasks and progress:  # what lands; the bar's ETA is measured as samples finish
-            from ..writers.mus_polar3d import sample_bytes_bound, size_line
-            job0 = tasks[0][0]
-            spec = job0.spec()
+            from ..writers.mus_polar3d import size_line
+            spec = tasks[0][0].spec()
             todo = sum(len(j.samples) - len(skip) for j, skip in tasks)
-            w, h = job0.crop or (spec.width_px, spec.height_px)
-            need = todo * sample_bytes_bound(w, h, mosaic=spec.camera.mosaic != "off", exr=job0.exr,
-                                             truth=job0.truth, separate=job0.separate)
+            w, h = tasks[0][0].crop or (spec.width_px, spec.height_px)
+            need = sum(bytes_bound(j, spec, len(j.samples) - len(skip)) for j, skip in tasks)
             bar.stream.write(f"simscatter: {size_line(todo, w, h, spec.render.spp)}; {space_line(out, need)}\n")
             bar.stream.flush()
 

@@ -47,15 +47,21 @@ class NoSpace(OSError):
     """The output's file system cannot hold a job's samples: they are not rendered."""
 
 
-def check_space(out: Path, job: Job, spec, n_samples: int) -> None:
-    """Raise :class:`NoSpace` unless the file system of ``out`` has room for ``n_samples`` samples
-    of ``job`` at their upper bound (:func:`simscatter.writers.mus_polar3d.sample_bytes_bound`): a
-    sweep that fills its disk overnight fails the rest in seconds instead of rendering each for
-    minutes and failing its write. A file system that does not report its free space is trusted."""
+def bytes_bound(job: Job, spec, n_samples: int) -> int:
+    """What ``n_samples`` samples of ``job`` (scene ``spec``) write at most [bytes]
+    (:func:`simscatter.writers.mus_polar3d.sample_bytes_bound`)."""
     from ..writers.mus_polar3d import sample_bytes_bound
     w, h = job.crop or (spec.width_px, spec.height_px)
-    need = n_samples * sample_bytes_bound(w, h, mosaic=spec.camera.mosaic != "off", exr=job.exr,
+    return n_samples * sample_bytes_bound(w, h, mosaic=spec.camera.mosaic != "off", exr=job.exr,
                                           truth=job.truth, separate=job.separate)
+
+
+def check_space(out: Path, job: Job, spec, n_samples: int) -> None:
+    """Raise :class:`NoSpace` unless the file system of ``out`` has room for ``n_samples`` samples
+    of ``job`` at their upper bound (:func:`bytes_bound`): a sweep that fills its disk overnight
+    fails the rest in seconds instead of rendering each for minutes and failing its write. A file
+    system that does not report its free space is trusted."""
+    need = bytes_bound(job, spec, n_samples)
     try:
         free = shutil.disk_usage(out).free
     except OSError:
