@@ -12,6 +12,7 @@ import contextlib
 import hashlib
 import re
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -210,8 +211,8 @@ def series_samples(spec: SceneSpec, material: MaterialSpec, view: str, doses_ml,
                    label: str | None, clean: Capture, progress=None,
                    crop_placement: dict | None = None) -> Iterator[Capture]:
     """:func:`capture_series` with the clean capture given, its samples yielded one by one as each
-    is finished (denoised, exposed, developed): a caller writes one while the next is made. The
-    bytes are those of :func:`capture_series`."""
+    is finished (denoised, exposed, developed): a caller writes one while the next is made (and
+    the one after it is denoised). The bytes are those of :func:`capture_series`."""
     yield from _Series(spec, material, view, doses_ml, ks, seed, None, label, True, clean, progress).run(crop_placement)
 
 
@@ -278,8 +279,22 @@ class _Series:
         self.render_clean()     # clean water, first: a live Mie phase function would slow it
         self.render_doses()     # every dose from one set of paths
         self.trace()            # the ground truth (or the clean capture's)
-        for i in range(len(self.doses)):
-            yield self.finish(i, crop_placement)   # denoise, gain (first dose), camera, sidecar
+        self.note(f"denoising ({self.spec.render.denoise})" if self.spec.render.denoise != "off" else "developing")
+        if self.spec.render.denoise == "off":
+            for i in range(len(self.doses)):
+                yield self.finish(i, crop_placement, self.stokes[i])   # gain (first dose), camera, sidecar
+            return
+        # Each dose's denoiser call runs on a thread while the sample before it is developed and
+        # written (OIDN leaves the GIL): the same calls on the same images, so the same bytes.
+        # "denoise" times what the samples wait for it.
+        with ThreadPoolExecutor(1, thread_name_prefix="simscatter-denoise") as pool:
+            ahead = pool.submit(self.shot.denoise, self.stokes[0])
+            for i in range(len(self.doses)):
+                with _timed(self.t, "denoise"):
+                    stokes = ahead.result()
+                if i + 1 < len(self.doses):
+                    ahead = pool.submit(self.shot.denoise, self.stokes[i + 1])
+                yield self.finish(i, crop_placement, stokes)   # gain (first dose), camera, sidecar
 
     def denoised(self, stokes: np.ndarray) -> np.ndarray:
         """A render through ``render.denoise`` (before the camera)."""
@@ -295,13 +310,11 @@ class _Series:
         self.gain = exposure_gain(self.spec, stokes0, self.clean_stokes, self.clean,
                                   frame_clean=lambda: frame_clean_stokes(self.shot, self.seed, self.spp))
 
-    def finish(self, i: int, crop_placement) -> Capture:
-        """Dose ``i``'s sample: its render denoised, developed by the camera model (noise seeded per
-        dose), with its sidecar; the first also fixes the gain and makes the clean capture."""
+    def finish(self, i: int, crop_placement, stokes: np.ndarray) -> Capture:
+        """Dose ``i``'s sample from its render ``stokes``, denoised: developed by the camera model
+        (noise seeded per dose), with its sidecar; the first also fixes the gain and makes the clean
+        capture."""
         spec, view, k = self.spec, self.view, self.ks[i]
-        if i == 0:
-            self.note(f"denoising ({spec.render.denoise})" if spec.render.denoise != "off" else "developing")
-        stokes = self.denoised(self.stokes[i])
         if i == 0:
             self.expose(stokes)
             images, raw, self.clean_images, self.clean_raw = develop_images(spec, stokes, self.clean_stokes, self.gain,
