@@ -278,7 +278,8 @@ def test_mat_bytes_per_pixel_is_what_a_sample_holds(tmp_path):
 @pytest.mark.parametrize("mosaic,exr,separate", [(False, False, False), (True, True, True)])
 def test_sample_bytes_bound_holds_for_incompressible_data(tmp_path, mosaic, exr, separate):
     """What a sweep checks the free space against (sample_bytes_bound) is at least what a sample of
-    pure noise writes, every file counted; less its fixed allowance it is within 1.3x of that."""
+    pure noise writes, every file counted (the truth maps too); less its fixed allowance it is
+    within 1.3x of that."""
     from simscatter.capture import Capture
     from simscatter.render.groundtruth import GroundTruth
     from simscatter.writers.mus_polar3d import SAMPLE_OVERHEAD_BYTES, sample_bytes_bound, write_sample
@@ -295,8 +296,12 @@ def test_sample_bytes_bound_holds_for_incompressible_data(tmp_path, mosaic, exr,
                   raw=noise(2 * h, 2 * w) if mosaic else None, stokes=noise(h, w, 4) if exr else None,
                   separation={"I_diffuse_render": noise(h, w, 4), "I_specular_render": noise(h, w, 4)} if separate else None)
     write_sample(tmp_path, cap, exr=exr)
+    truth = mosaic   # the second case with every option: the oracle's truth maps too
+    if truth:
+        from simscatter.writers.truth import TruthMaps, write_truth
+        write_truth(tmp_path, cap.name, TruthMaps(noise(h, w), noise(h, w), noise(h, w, 4), mask, noise(h, w)))
     written = sum(p.stat().st_size for p in tmp_path.rglob("*") if p.is_file())
-    bound = sample_bytes_bound(w, h, mosaic=mosaic, exr=exr, separate=separate)
+    bound = sample_bytes_bound(w, h, mosaic=mosaic, exr=exr, truth=truth, separate=separate)
     assert written <= bound
     assert bound - SAMPLE_OVERHEAD_BYTES <= 1.3 * written
 

@@ -68,7 +68,8 @@ SAMPLE_OVERHEAD_BYTES = 1 << 20
 def sample_bytes_bound(width_px: int, height_px: int, *, mosaic: bool = False, exr: bool = False,
                        truth: bool = False, separate: bool = False) -> int:
     """Bytes one sample of ``width_px`` x ``height_px`` images writes at most: its .mat before
-    compression and every other file it lands (a full-size sample: 197 MB; the default rig's samples write about 106)."""
+    compression and every other file it lands (a full-size sample: 197 MB; the default rig's
+    samples write about 106 MB)."""
     per_px = (MAT_BYTES_PER_PX + FILES_BYTES_PER_PX + MOSAIC_BYTES_PER_PX * mosaic + EXR_BYTES_PER_PX * exr
               + TRUTH_BYTES_PER_PX * truth + SEPARATE_BYTES_PER_PX * separate)
     return per_px * width_px * height_px + SAMPLE_OVERHEAD_BYTES
