@@ -248,9 +248,9 @@ class _Series:
         self.size = "{}x{} px, {} spp".format(*self.render_spec.image_size_px, self.spp)
 
     def render_clean(self) -> None:
-        with _timed(self.t, "clean_render"):
-            if self.doses[0] > 0 and self.with_clean and self.clean is None:
-                self.note(f"rendering the clean-water reference ({self.size})")
+        if self.doses[0] > 0 and self.with_clean and self.clean is None:
+            self.note(f"rendering the clean-water reference ({self.size})")
+            with _timed(self.t, "clean_render"):
                 self.clean_stokes = render_clean(self.shot, self.seed, self.spp)
 
     def render_doses(self) -> None:
@@ -260,8 +260,11 @@ class _Series:
             self.eff_spp = shot.sample_count(self.scene)
         what = (f"the {', '.join(f'{d:g}' for d in self.doses)} ml samples in one pass" if self.multi
                 else f"the {self.doses[0]:g} ml sample")
-        # turbid vs clean render: 9.2 s vs 3.3 s at 30 ml (BENCHMARKS.md, phase function cost), so ~3x
-        self.note(f"rendering {what} ({self.size})", eta_s=3.0 * t["clean_render"] if t["clean_render"] > 0 else None)
+        # turbid vs clean render: 9.2 s vs 3.3 s at 30 ml (BENCHMARKS.md, phase function cost), so ~3x;
+        # the clean render is this series' own or the given clean capture's
+        ct = self.clean.timings_s if self.clean is not None else {}
+        clean_s = t["clean_render"] or ct.get("clean_render") or ct.get("stokes_render", 0.0)
+        self.note(f"rendering {what} ({self.size})", eta_s=3.0 * clean_s if clean_s > 0 else None)
         with _timed(t, "stokes_render"):
             self.stokes = (shot.render_series(self.scene, self.seed, self.eff_spp) if self.multi
                            else shot.render(self.scene, self.seed, self.eff_spp)[None])

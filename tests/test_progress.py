@@ -36,3 +36,24 @@ def test_capture_reports_its_stages_and_the_bytes_do_not_change(variant, quick_s
     text = out.getvalue()
     assert "clean-water reference" in text and "30 ml sample" in text and "ground truth" in text and "ETA" in text
     assert mat_bytes(a) == mat_bytes(b) and sidecar_bytes(a) == sidecar_bytes(b)
+
+
+def test_a_render_after_its_clean_capture_gets_an_eta_from_that_capture(variant, quick_spec):
+    """``render`` and sweeps make the clean capture first and pass it on: the turbid render's ETA is
+    scaled from that capture's render time (it read ~0 s, from a clean render it never made)."""
+    from simscatter.capture import capture, series_samples
+    from simscatter.materials import load_material
+    spec = quick_spec.with_overrides({"render.width_px": 24, "render.height_px": 20, "render.spp": 4})
+    mat = load_material(spec.object.material)
+    ref, _ = capture(spec, mat, "front", 0.0, k=0, seed=5)
+
+    class Notes:
+        def __init__(self):
+            self.seen = []
+
+        def note(self, text, eta_s=None):
+            self.seen.append((text, eta_s))
+    notes = Notes()
+    list(series_samples(spec, mat, "front", [30.0], ks=[3], seed=5, label=None, clean=ref, progress=notes))
+    eta = [e for text, e in notes.seen if text.startswith("rendering the 30 ml sample")]
+    assert eta == [pytest.approx(3.0 * ref.timings_s["stokes_render"])] and eta[0] > 0
