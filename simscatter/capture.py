@@ -282,21 +282,19 @@ class _Series:
         self.render_clean()     # clean water, first: a live Mie phase function would slow it
         self.render_doses()     # every dose from one set of paths
         self.trace()            # the ground truth (or the clean capture's)
-        self.note(f"denoising ({self.spec.render.denoise})" if self.spec.render.denoise != "off" else "developing")
-        if self.spec.render.denoise == "off":
-            for i in range(len(self.doses)):
-                yield self.finish(i, crop_placement, self.stokes[i])   # gain (first dose), camera, sidecar
-            return
+        on = self.spec.render.denoise != "off"
+        self.note(f"denoising ({self.spec.render.denoise})" if on else "developing")
+        denoise = self.shot.denoise if on else (lambda stokes: stokes)
         # Each dose's denoiser call runs on a thread while the sample before it is developed and
         # written (OIDN leaves the GIL): the same calls on the same images, so the same bytes.
         # "denoise" times what the samples wait for it.
         with ThreadPoolExecutor(1, thread_name_prefix="simscatter-denoise") as pool:
-            ahead = pool.submit(self.shot.denoise, self.stokes[0])
+            ahead = pool.submit(denoise, self.stokes[0])
             for i in range(len(self.doses)):
                 with _timed(self.t, "denoise"):
                     stokes = ahead.result()
                 if i + 1 < len(self.doses):
-                    ahead = pool.submit(self.shot.denoise, self.stokes[i + 1])
+                    ahead = pool.submit(denoise, self.stokes[i + 1])
                 yield self.finish(i, crop_placement, stokes)   # gain (first dose), camera, sidecar
 
     def denoised(self, stokes: np.ndarray) -> np.ndarray:
