@@ -5,6 +5,7 @@ with one dose against today's single-dose render; white furnace and Beer-Lambert
 per pass; and each dose of a 10-60 ml pass against that dose's own render (3 standard errors, per
 pixel z-scores)."""
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -12,13 +13,15 @@ import pytest
 from simscatter._paths import data_dir
 
 
-def _direct(n, L_f, sig_s, sig_t, terms):
+def _direct(n, L_f, sig_s, sig_t, terms, q=None):
     """W_d[k] of dose_mix as direct products in extended precision (x86 long double reaches 1e4932;
-    11.5^300 overflows float64): sig_s, sig_t (doses, 4) [1/m]; terms [(c (4,), L)]."""
+    11.5^300 overflows float64): sig_s, sig_t (doses, 4) [1/m]; terms [(c (4,), L)]; q the hero
+    dose's probabilities (None: uniform)."""
     sig_s, sig_t = np.asarray(sig_s, np.longdouble), np.asarray(sig_t, np.longdouble)
     terms = [(np.asarray(c, np.longdouble), np.longdouble(L)) for c, L in terms]
     N = sig_s.shape[0]
-    den = sum(np.sum(c[None, :] * sig_t ** n * np.exp(-sig_t * L)) for c, L in terms) / (4 * N)
+    q = np.full(N, 1.0 / N, np.longdouble) if q is None else np.asarray(q, np.longdouble)
+    den = sum(np.sum(q[:, None] * c[None, :] * sig_t ** n * np.exp(-sig_t * L)) for c, L in terms) / 4
     return (sig_s ** n * np.exp(-sig_t * np.longdouble(L_f)) / den).astype(np.float64)
 
 
@@ -27,8 +30,9 @@ def test_log_space_weights_match_direct_products(jit, n):
     if np.finfo(np.longdouble).maxexp < 2000:
         pytest.skip("needs an extended-precision long double for the reference products")
     """(c_d / c_j)^n spans 1e-230 .. 1e230 here: float32 products overflow near n = 50, the
-    log-space weights match float64 products to 1e-4 wherever they are above 1e-30."""
-    from simscatter.render.tank import dose_mix
+    log-space weights match float64 products to 1e-4 wherever they are above 1e-30, with uniform
+    and with the object's hero-dose probabilities."""
+    from simscatter.render.tank import HERO_DOSE_PROFILES, dose_mix, hero_dose_probs
     mi, dr = jit.mi, jit.dr
     rng = np.random.default_rng(n)
     conc = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])          # 10-60 ml
@@ -40,18 +44,47 @@ def test_log_space_weights_match_direct_products(jit, n):
     US = mi.UnpolarizedSpectrum
     doses = [(dr.log(US(*map(float, s))), US(*map(float, s)), dr.log(US(*map(float, t))), US(*map(float, t)))
              for s, t in zip(sig_s, sig_t)]
-    for L_f in (0.3, n / 4.0 + 0.2, 2.0 * n / sig_t.mean() + 0.1):   # the vertex 0.2 m before the end
+    for L_f, q in itertools.product((0.3, n / 4.0 + 0.2, 2.0 * n / sig_t.mean() + 0.1),   # the vertex 0.2 m before
+                                    (None, hero_dose_probs(range(6), HERO_DOSE_PROFILES["object"]))):
         L_v = L_f - 0.2
         c1, c2 = rng.uniform(0.2, 3.0, 4), rng.uniform(0.0, 50.0, 4)
         terms = [(US(*map(float, c1)), mi.Float(L_f)), (US(*map(float, c2)), mi.Float(L_v))]
-        W = dose_mix(dr, mi.Float(float(n)), mi.Float(L_f), doses, terms)
+        W = dose_mix(dr, mi.Float(float(n)), mi.Float(L_f), doses, terms, q)
         got = np.array([[np.array(w[k])[0] for k in range(4)] for w in W])
-        want = _direct(n, L_f, sig_s, sig_t, [(c1, L_f), (c2, L_v)])
+        want = _direct(n, L_f, sig_s, sig_t, [(c1, L_f), (c2, L_v)], q)
         assert np.all(np.isfinite(got))
         big = want > 1e-30
         assert big.sum() >= 1
         np.testing.assert_allclose(got[big], want[big], rtol=1e-4)
         assert np.all(got[~big] < 1e-28)
+
+
+@pytest.mark.parametrize("n", [2, 3, 6])
+def test_hero_dose_is_drawn_with_its_probabilities(jit, n):
+    """pick_dose draws each dose with hero_dose_probs' probability (chi-square, 200,000 draws, both
+    regions); the probabilities go by the doses' ranks, so a series listed in another order gets
+    them permuted; the ends get more than the middle, the object's top end and the backdrop's
+    bottom end the most."""
+    from scipy.stats import chisquare
+
+    from simscatter.render.tank import HERO_DOSE_PROFILES, hero_dose_probs, pick_dose
+    mi, dr = jit.mi, jit.dr
+    u = np.random.default_rng(n).random(200_000)
+    for region, profile in HERO_DOSE_PROFILES.items():
+        q = hero_dose_probs(range(n), profile)
+        assert sum(q) == pytest.approx(1.0) and min(q) > 0.02
+        counts = np.bincount(np.array(pick_dose(dr, mi, mi.Float(u), q)), minlength=n)
+        assert counts.size == n
+        assert chisquare(counts, np.array(q) * u.size).pvalue > 1e-3, (region, counts, q)
+        perm = [2, 0, 1, 5, 4, 3][:n] if n == 6 else list(range(n))[::-1]
+        assert hero_dose_probs(perm, profile) == pytest.approx([q[r] for r in perm])
+        if n == 6:
+            assert q[0] > q[2] and q[5] > q[3]
+    obj, bd = (hero_dose_probs(range(n), p) for p in (HERO_DOSE_PROFILES["object"], HERO_DOSE_PROFILES["backdrop"]))
+    assert obj[-1] > obj[0] and bd[0] > bd[-1]
+    assert hero_dose_probs([0], HERO_DOSE_PROFILES["object"]) == [1.0]
+    with pytest.raises(ValueError, match="permutation"):
+        hero_dose_probs([0, 0, 1], HERO_DOSE_PROFILES["object"])
 
 
 def _quick(**overrides):

@@ -60,8 +60,9 @@ spectral variants (one Dr.Jit symbolic loop, traced into the same kernel in LLVM
 
 **A dose series in one pass** (``dose_count`` > 0, rendered through ``simscatter_sensor``'s
 ``sample_doses``): the water's sigma_t and albedo per dose come as device arrays, each path draws a
-hero dose (stratified) and samples its free flights with that dose's sigma_t at the hero
-wavelength, and the free-flight factors leave T and r_u: the loop carries the scattering count n
+hero dose (stratified; with the probabilities of :func:`hero_dose_probs`, chosen by the first
+surface the camera ray meets in the water) and samples its free flights with that dose's sigma_t
+at the hero wavelength, and the free-flight factors leave T and r_u: the loop carries the scattering count n
 and the water length L, and every contribution is weighted per dose by :func:`dose_mix`, the
 balance heuristic over (wavelength, dose) techniques in log space (docs/dose-series.md).
 
@@ -191,7 +192,44 @@ def dose_log_factor(dr, n, L, log_sig, sig_t):
     return dr.select(n > 0, n * log_sig, 0.0) - sig_t * L
 
 
-def dose_mix(dr, n, L_f, doses, terms):
+#: The hero dose's probabilities over a dose series, by what the camera ray meets first in the
+#: water (:func:`hero_dose_probs`): (a, b) of q_j ~ 1 + a (1 - x_j)^p + b x_j^p, x_j in [0, 1] the
+#: dose's rank from the lowest to the highest. An end dose has neighbours on one side only, so a
+#: uniform choice leaves it 1.3x noisier than its own render; where the worst dose is differs: the
+#: object's is the highest (its light reaches the camera attenuated, and paths sampled for lower
+#: doses run too far), the backdrop's the lowest (its light is the unscattered transmission across
+#: the tank, which paths sampled for higher doses rarely keep). Measured on the default rig at
+#: 128x107, 16 spp (docs/experiments.md): each region's worst-dose variance 0.80x (object) and
+#: 0.86x (backdrop) the uniform choice's.
+HERO_DOSE_PROFILES = {"object": (3.0, 8.0), "backdrop": (7.0, 3.5)}
+HERO_DOSE_POWER = 6
+
+
+def hero_dose_probs(ranks, profile) -> list[float]:
+    """The hero dose's probability per dose of a series (sum 1): ``ranks`` the doses' ranks by
+    concentration (0 = the lowest), ``profile`` (a, b) of :data:`HERO_DOSE_PROFILES`. One dose: [1]."""
+    n = len(ranks)
+    if sorted(ranks) != list(range(n)):
+        raise ValueError(f"ranks must be a permutation of 0..{n - 1}, got {ranks}")
+    if n == 1:
+        return [1.0]
+    a, b = profile
+    w = [1.0 + a * (1.0 - r / (n - 1)) ** HERO_DOSE_POWER + b * (r / (n - 1)) ** HERO_DOSE_POWER for r in ranks]
+    return [x / sum(w) for x in w]
+
+
+def pick_dose(dr, mi, u, q):
+    """The index j drawn with probability ``q[j]`` (Python floats or per lane, sum 1) by the inverse
+    of q's cumulative sum at ``u`` in [0, 1): monotone in u, so the sampler's stratification of u
+    carries over to the dose."""
+    j, c = mi.UInt32(0), 0.0
+    for d in range(len(q) - 1):
+        c = c + q[d]
+        j = dr.select(u >= c, d + 1, j)
+    return j
+
+
+def dose_mix(dr, n, L_f, doses, terms, q=None):
     """The balance heuristic over (wavelength, dose) techniques, in log space.
 
     ``doses``: per dose j, (log sigma_s, sigma_s, log sigma_t, sigma_t) at the path's four
@@ -202,7 +240,9 @@ def dose_mix(dr, n, L_f, doses, terms):
     spectrum W_d[k] = sigma_s(k, d)^n exp(-sigma_t(k, d) L_f) / mean_(k', j) sum_terms c[k'] F_k'j,
     F_kj = sigma_t(k, j)^n exp(-sigma_t(k, j) L). Every factor is taken relative to the largest
     log F, so (c_d / c_j)^n never overflows (n runs to hundreds); W_d <= 4 N / c[k] for the
-    technique (k, d) itself (bounded weights: a dose far from the hero's costs variance, not tails)."""
+    technique (k, d) itself (bounded weights: a dose far from the hero's costs variance, not tails).
+    ``q``: the hero dose's probabilities (Python floats or per lane, sum 1; None: 1 / N each), which
+    weight the mean over the doses (W_d <= 4 / (q_d c[k]) for the technique (k, d))."""
     logs = [[dose_log_factor(dr, n, term[1], dose[2], dose[3]) for dose in doses] for term in terms]
     m = None
     for row in logs:
@@ -211,9 +251,10 @@ def dose_mix(dr, n, L_f, doses, terms):
             m = mk if m is None else dr.maximum(m, mk)
     den = 0.0
     for term, row in zip(terms, logs):
-        for lf in row:
-            den = den + _sum4(term[0] * dr.exp(lf - m))
-    inv = dr.select(den > 0, (4.0 * len(doses)) / den, 0.0)
+        for j, lf in enumerate(row):
+            x = _sum4(term[0] * dr.exp(lf - m))
+            den = den + (x if q is None else q[j] * x)
+    inv = dr.select(den > 0, (4.0 * len(doses) if q is None else 4.0) / den, 0.0)
     return [dr.exp(dose_log_factor(dr, n, L_f, dose[0], dose[3]) - m) * inv for dose in doses]
 
 

@@ -27,8 +27,11 @@ from ..tank import (
     _mean4,
     _scale,
     _sum4,
+    HERO_DOSE_PROFILES,
     dose_mix,
+    hero_dose_probs,
     layer_jacobian,
+    pick_dose,
     rr_survival,
     solve_layers,
 )
@@ -230,6 +233,14 @@ class TankIntegrator(mi.SamplingIntegrator):
                     raise ValueError(f"{PLUGIN}: {key} needs dose_count x dose_wavelength_count values")
                 tables.append(mi.Float(vals))
             self.dose_sigma_t, self.dose_albedo = tables
+            # the hero dose's probabilities per dose, by the doses' ranks in concentration
+            # (their mean sigma_t over the grid)
+            n_grid = self.dose_grid[2]
+            sig = [float(v) for v in str(props["dose_sigma_t_per_m"]).split(",")]
+            mean = [sum(sig[d * n_grid:(d + 1) * n_grid]) for d in range(self.n_doses)]
+            order = sorted(range(self.n_doses), key=lambda d: mean[d])
+            ranks = [order.index(d) for d in range(self.n_doses)]
+            self.hero_q = {k: hero_dose_probs(ranks, v) for k, v in HERO_DOSE_PROFILES.items()}
             if not self.spectral_mis:
                 raise ValueError(f"{PLUGIN}: a dose series needs spectral_mis")
         if self.max_depth < -1 or self.max_depth == 0:
@@ -317,7 +328,9 @@ class TankIntegrator(mi.SamplingIntegrator):
         seed_hi = mi.UInt64(mi.UInt32(sampler.next_1d() * UINT32_SCALE))
         seed_lo = mi.UInt64(mi.UInt32(sampler.next_1d() * UINT32_SCALE))
         rng = mi.PCG32(dr.width(ray.o.x), (seed_hi << 32) | seed_lo, dr.arange(mi.UInt64, dr.width(ray.o.x)))
-        sig_t0 = acc.hero_sigma_t(sampler, sig_t0)
+        u_hero = acc.hero_sample(sampler)
+        chosen = mi.Bool(False)               # the hero dose is drawn (at the first flight in the water)
+        obj = mi.Bool(False)                  # ... by the object's probabilities (else the backdrop's)
         T = mi.Spectrum(1.0)                  # Mueller throughput f / p_hero
         r_u = UnpolSpec(1.0)                  # p_k / p_hero of the path so far
         r_l = UnpolSpec(0.0)                  # (p_k of the prefix) / p_hero, per unit connection pdf
@@ -340,13 +353,14 @@ class TankIntegrator(mi.SamplingIntegrator):
 
         while dr.hint(active, label="simscatter_tank", max_iterations=-1):
             si = scene.ray_intersect(ray, active)
+            chosen, obj, sig_t0 = acc.hero_dose(si, rig, in_water & active, chosen, obj, sig_t0, u_hero)
             t, scatter, surf, flight, d_fl, tr, tr0, ratio, w_fl = self._free_flight(si, rng, active, in_water,
                                                                                     sig_t0, sig_s, sig_t)
             T, r_u, r_l, n_sc, len_w = acc.flight(T, r_u, r_l, n_sc, len_w, scatter, flight, d_fl, tr0, ratio, w_fl)
 
             has_e, Le, denom, c_conn = self._emitted(scene, rig, si, ray, surf, r_u, r_l, has_vertex, chain_ok,
                                                      vert_water, chain_n, vert_p, chain_normal)
-            L = acc.emission(L, T, Le, has_e, denom, c_conn, r_u, n_sc, len_w, vert_len)
+            L = acc.emission(L, T, Le, has_e, denom, c_conn, r_u, n_sc, len_w, vert_len, obj)
 
             surf &= si.is_valid()
             bsdf = si.bsdf(ray)
@@ -366,7 +380,7 @@ class TankIntegrator(mi.SamplingIntegrator):
             P = dr.select(scatter, mei.p, si.p)
             if rig.use_nee:
                 L = self._connect(scene, rig, acc, L, rng, ray, si, mei, bsdf, phase, pctx, ctx, P, T, r_u, n_sc,
-                                  len_w, sig_t, wl, scatter, smooth, vertex, in_water, depth, max_depth)
+                                  len_w, sig_t, wl, scatter, smooth, vertex, in_water, depth, max_depth, obj)
 
             T, r_u, r_l, bs, wo_b, wo_p, ok_p = self._sample_direction(rng, si, mei, bsdf, phase, pctx, ctx, T, r_u,
                                                                        r_l, scatter, surf, vertex)
@@ -389,7 +403,7 @@ class TankIntegrator(mi.SamplingIntegrator):
             active &= dr.any(T[0, 0] != 0)          # a black surface ends the path
             # Russian roulette on the MIS-weighted throughput, as volpath does (with eta^2)
             rr = active & (depth > self.rr_depth)
-            q = rr_survival(dr, acc.throughput(T, r_u, n_sc, len_w, rr) * dr.square(eta), depth, self.rr_cap_depth)
+            q = rr_survival(dr, acc.throughput(T, r_u, n_sc, len_w, rr, obj) * dr.square(eta), depth, self.rr_cap_depth)
             active &= ~rr | (rng.next_float32() < q)
             T = dr.select(rr, T * dr.rcp(q), T)
         return acc.result(L)
@@ -450,7 +464,7 @@ class TankIntegrator(mi.SamplingIntegrator):
 
     @dr.syntax
     def _connect(self, scene, rig, acc, L, rng, ray, si, mei, bsdf, phase, pctx, ctx, P, T, r_u, n_sc, len_w, sig_t,
-                 wl, scatter, smooth, vertex, in_water, depth, max_depth):
+                 wl, scatter, smooth, vertex, in_water, depth, max_depth, obj):
         """Next-event estimation to the ceiling panel from a vertex: through a wall from the water
         (:meth:`WallConnection.connect`), a straight shadow ray from air; returns ``L`` with it."""
         import drjit as dr      # dr.syntax recompiles this method without the closure
@@ -488,7 +502,7 @@ class TankIntegrator(mi.SamplingIntegrator):
             f_v = dr.select(scatter, M_ph, f_s)
             p_dir = dr.select(scatter, M_ph[0, 0], mi.UnpolarizedSpectrum(p_s))
             v = _matvec(T, _matvec(f_v, chain))
-            L = acc.connection(L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w)
+            L = acc.connection(L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w, obj)
         return L
 
     def _sample_direction(self, rng, si, mei, bsdf, phase, pctx, ctx, T, r_u, r_l, scatter, surf, vertex):
@@ -557,8 +571,12 @@ class _OneDose:
         self.spectral_mis = integrator.spectral_mis
 
     @staticmethod
-    def hero_sigma_t(sampler, sig_t0):
-        return sig_t0
+    def hero_sample(sampler):
+        return None
+
+    @staticmethod
+    def hero_dose(si, rig, in_water, chosen, obj, sig_t0, u_hero):
+        return chosen, obj, sig_t0
 
     @staticmethod
     def zero():
@@ -572,12 +590,12 @@ class _OneDose:
         return T, r_u, r_l, n_sc, len_w
 
     @staticmethod
-    def emission(L, T, Le, has_e, denom, c_conn, r_u, n_sc, len_w, vert_len):
+    def emission(L, T, Le, has_e, denom, c_conn, r_u, n_sc, len_w, vert_len, obj):
         w_e = dr.select(has_e, dr.rcp(_mean4(denom)), 0.0)
         e = [T[i, 0] * Le[0, 0] * w_e for i in range(4)]
         return [L[i] + e[i] for i in range(4)]
 
-    def connection(self, L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w):
+    def connection(self, L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w, obj):
         p_dir = p_dir * tr_c  # survival to the wall
         if not self.spectral_mis:
             p_dir = mi.UnpolarizedSpectrum(p_dir[0])
@@ -587,7 +605,7 @@ class _OneDose:
         return [L[i] + v[i] * w_c for i in range(4)]
 
     @staticmethod
-    def throughput(T, r_u, n_sc, len_w, rr):
+    def throughput(T, r_u, n_sc, len_w, rr, obj):
         """The MIS-weighted throughput Russian roulette plays on (before eta^2)."""
         return dr.max(mi.UnpolarizedSpectrum(T[0, 0])) / _mean4(r_u)
 
@@ -606,16 +624,32 @@ class _DoseSeries:
 
     def __init__(self, integrator, doses, resp_w):
         self.n_doses, self.doses, self.resp_w = integrator.n_doses, doses, resp_w
+        self.q_obj, self.q_bd = integrator.hero_q["object"], integrator.hero_q["backdrop"]
 
-    def hero_sigma_t(self, sampler, sig_t0):
-        """The hero dose, stratified over the pixel's samples as the hero wavelength is; free flights
-        are sampled with sigma_t of the hero wavelength at that dose."""
-        sig_t0 = self.doses[0][3][0]
-        if self.n_doses > 1:   # (one dose: the sampler's dimensions as without)
-            hero = mi.UInt32(dr.minimum(sampler.next_1d() * self.n_doses, self.n_doses - 1))
-            for d in range(1, self.n_doses):
-                sig_t0 = dr.select(hero == d, self.doses[d][3][0], sig_t0)
-        return sig_t0
+    def hero_sample(self, sampler):
+        """The hero dose's uniform sample, stratified over the pixel's samples as the hero
+        wavelength is (one dose: none, the sampler's dimensions as without)."""
+        return sampler.next_1d() if self.n_doses > 1 else None
+
+    def hero_dose(self, si, rig, in_water, chosen, obj, sig_t0, u_hero):
+        """At the path's first flight in the water, its hero dose: drawn with the object's
+        probabilities if the surface ahead is the object's, else the backdrop's
+        (:data:`simscatter.render.tank.HERO_DOSE_PROFILES`); free flights are then sampled with
+        sigma_t of the hero wavelength at that dose. Before it the path has no length in the water,
+        and every dose weighs it alike. Returns (chosen, obj, sig_t0)."""
+        if self.n_doses == 1:
+            return chosen, obj, self.doses[0][3][0]
+        first = in_water & ~chosen
+        obj = dr.select(first, si.is_valid() & (si.shape != mi.ShapePtr(rig.water)), obj)
+        hero = pick_dose(dr, mi, u_hero, self.q(obj))
+        s0 = self.doses[0][3][0]
+        for d in range(1, self.n_doses):
+            s0 = dr.select(hero == d, self.doses[d][3][0], s0)
+        return chosen | first, obj, dr.select(first, s0, sig_t0)
+
+    def q(self, obj):
+        """The hero dose's probabilities of the path (per lane)."""
+        return [dr.select(obj, a, b) for a, b in zip(self.q_obj, self.q_bd)]
 
     def zero(self):
         return [mi.Float(0.0) for _ in range(4 * self.n_doses)]
@@ -626,36 +660,37 @@ class _DoseSeries:
         len_w = dr.select(flight, len_w + d_fl, len_w)
         return T, r_u, r_l, n_sc, len_w
 
-    def emission(self, L, T, Le, has_e, denom, c_conn, r_u, n_sc, len_w, vert_len):
-        def hit(L, T, Le, r_u, c_conn, n_sc, len_w, vert_len):
-            W = dose_mix(dr, n_sc, len_w, self.doses, [(r_u, len_w), (c_conn, vert_len)])
+    def emission(self, L, T, Le, has_e, denom, c_conn, r_u, n_sc, len_w, vert_len, obj):
+        def hit(L, T, Le, r_u, c_conn, n_sc, len_w, vert_len, obj):
+            W = dose_mix(dr, n_sc, len_w, self.doses, [(r_u, len_w), (c_conn, vert_len)], self.q(obj))
             e = [T[i, 0] * Le[0, 0] * self.resp_w for i in range(4)]
             return tuple(L[i] + _sum4(e[i % 4] * W[i // 4]) for i in range(len(L)))
 
         # symbolic: packets where no path meets an emitter skip the per-dose weights
-        return list(dr.if_stmt(args=(tuple(L), T, Le, r_u, c_conn, n_sc, len_w, vert_len), cond=has_e,
+        return list(dr.if_stmt(args=(tuple(L), T, Le, r_u, c_conn, n_sc, len_w, vert_len, obj), cond=has_e,
                                true_fn=hit, false_fn=lambda L, *_: L, label="simscatter_tank_emission"))
 
-    def connection(self, L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w):
+    def connection(self, L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w, obj):
         len_c = dr.select(in_water, dist_w, 0.0)
-        W = dose_mix(dr, n_sc, len_w + len_c, self.doses, [(r_u * pdf_m, len_w), (r_u * p_dir, len_w + len_c)])
+        W = dose_mix(dr, n_sc, len_w + len_c, self.doses, [(r_u * pdf_m, len_w), (r_u * p_dir, len_w + len_c)],
+                     self.q(obj))
         ok_c = vis & (pdf_c > 0) & dr.all(dr.isfinite(p_dir))
         w_c = dr.select(ok_c, Le_y[0, 0] * pdf_m / pdf_c * self.resp_w, 0.0)
         return [L[i] + dr.select(ok_c, _sum4(v[i % 4] * w_c * W[i // 4]), 0.0) for i in range(len(L))]
 
-    def throughput(self, T, r_u, n_sc, len_w, rr):
+    def throughput(self, T, r_u, n_sc, len_w, rr, obj):
         """The MIS-weighted throughput Russian roulette plays on (before eta^2), of the dose that
         weights the path most: a path a far dose depends on is not cut for the others (the
         mean over doses cut the ends' long paths: their noise 6% higher). Computed only in lanes
         that play (``rr``); 1 elsewhere."""
-        def play(T, r_u, n_sc, len_w):
-            W = dose_mix(dr, n_sc, len_w, self.doses, [(r_u, len_w)])
+        def play(T, r_u, n_sc, len_w, obj):
+            W = dose_mix(dr, n_sc, len_w, self.doses, [(r_u, len_w)], self.q(obj))
             w_max = W[0]
             for d in range(1, self.n_doses):
                 w_max = dr.maximum(w_max, W[d])
             return dr.max(mi.UnpolarizedSpectrum(T[0, 0]) * w_max)
 
-        return dr.if_stmt(args=(T, r_u, n_sc, len_w), cond=rr, true_fn=play,
+        return dr.if_stmt(args=(T, r_u, n_sc, len_w, obj), cond=rr, true_fn=play,
                           false_fn=lambda *_: mi.Float(1.0), label="simscatter_tank_roulette")
 
     def result(self, L):
