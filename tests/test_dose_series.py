@@ -87,6 +87,23 @@ def test_hero_dose_is_drawn_with_its_probabilities(jit, n):
         hero_dose_probs([0, 0, 1], HERO_DOSE_PROFILES["object"])
 
 
+def test_a_pass_takes_the_uniform_mixture_when_it_will_be_denoised(jit):
+    """The hero dose by region lowers each region's worst dose at the other doses' cost, which
+    OIDN's output shows (docs/experiments.md): a denoised scene's pass draws it uniformly, an
+    undenoised one by region; the integrator refuses another name."""
+    from simscatter.config import load_scene
+    from simscatter.render.scene import register_plugins
+    from simscatter.render.tank import dose_mixture
+    mi = jit.mi
+    register_plugins()
+    spec = load_scene(data_dir("scenes") / "mus_polar3d.toml")
+    assert spec.render.denoise != "off" and dose_mixture(spec) == "uniform"
+    assert dose_mixture(spec.with_overrides({"render.quality": "reference"})) == "regions"
+    assert dose_mixture(spec.with_overrides({"render.denoise": "off"})) == "regions"
+    with pytest.raises(Exception, match="dose_mixture must be one of"):
+        mi.load_dict({"type": "simscatter_tank", "dose_mixture": "balanced"})
+
+
 def _quick(**overrides):
     from simscatter.config import load_scene
     return load_scene(data_dir("scenes") / "quick.toml").with_overrides(overrides)
@@ -170,10 +187,12 @@ def test_beer_lambert_with_several_doses_per_pass(jit):
 
 
 @pytest.mark.slow
-def test_each_dose_of_a_pass_is_unbiased_against_its_own_render(jit):
-    """Default rig (vase, resin, panel and room light), 32x27 px, doses 10-60 ml in one pass: each
-    dose's S0, S1, S2 means over the object, the backdrop and the frame within 3 standard errors of
-    that dose's own render, and the per-pixel z-scores of S0 spread about 1."""
+@pytest.mark.parametrize("mixture", ["regions", "uniform"])
+def test_each_dose_of_a_pass_is_unbiased_against_its_own_render(jit, mixture):
+    """Default rig (vase, resin, panel and room light), 32x27 px, doses 10-60 ml in one pass, the
+    hero dose by region and uniform: each dose's S0, S1, S2 means over the object, the backdrop and
+    the frame within 3 standard errors of that dose's own render, and the per-pixel z-scores of S0
+    spread about 1."""
     from simscatter.config import load_scene
     from simscatter.materials import load_material
     from simscatter.simulate import Shot
@@ -183,7 +202,7 @@ def test_each_dose_of_a_pass_is_unbiased_against_its_own_render(jit):
     doses = [10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
     k, spp = 5, 48
     shot = Shot(spec, mat, "front", 30.0)
-    scene = shot.series_scene(doses, spp=spp)
+    scene = shot.series_scene(doses, spp=spp, mixture=mixture)
     a = np.stack([shot.render_series(scene, seed, spp) for seed in range(10, 10 + k)], axis=1)  # (dose, seed, ...)
     mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
     assert 0.05 < mask.mean() < 0.5

@@ -172,9 +172,10 @@ def _integrator_bench(args) -> None:
 
 
 def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
-    """A pass over ``doses`` and each dose's own render, warm-up first, then in turns seed by seed.
-    Returns (runs, mask): per label ("pass" and each dose) CPU and wall seconds per render and the
-    S0 images (seed, dose, h, w); ``rows``: a full-width strip of that many rows (full pixel pitch)."""
+    """A pass over ``doses`` (the hero dose by region, and uniform) and each dose's own render,
+    warm-up first, then in turns seed by seed. Returns (runs, mask): per label ("pass", "uniform"
+    and each dose) CPU and wall seconds per render and the S0 images (seed, dose, h, w); ``rows``: a
+    full-width strip of that many rows (full pixel pitch)."""
     shot = Shot(spec, material, "front", doses[0])
     mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
     if rows:   # a crop of the frame: its own pixels (Mitsuba's film crop)
@@ -182,9 +183,12 @@ def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
         spec = spec.with_overrides({"render.crop_px": [0, top, mask.shape[1], rows]})
         shot = Shot(spec, material, "front", doses[0])
         mask = mask[top: top + rows]
-    # label -> (scene, S0 images (doses, h, w) of a seed): the pass, then each dose's own render
-    scenes = {"pass": (shot.series_scene(doses, spp=spp),
-                       lambda sc, seed: Shot.render_series(sc, seed, spp)[..., 0])}
+    def series(sc, seed):
+        return Shot.render_series(sc, seed, spp)[..., 0]
+
+    # label -> (scene, S0 images (doses, h, w) of a seed): the passes, then each dose's own render
+    scenes = {"pass": (shot.series_scene(doses, spp=spp, mixture="regions"), series),
+              "uniform": (shot.series_scene(doses, spp=spp, mixture="uniform"), series)}
     for d in doses:
         scenes[d] = (Shot(spec, material, "front", d).scene(spp=spp),
                      lambda sc, seed: Shot.render(sc, seed, spp)[None, ..., 0])
@@ -206,19 +210,20 @@ def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
 def _series_table(runs, mask, doses) -> dict:
     """Per dose and region the relative noise of the pass and of the dose's own render, and the
     series efficiency = sum_d (t_d var_d) / (t_pass max_d var_pass,d) per region (variances of S0
-    relative to its mean: every dose counts alike)."""
+    relative to its mean: every dose counts alike), of the pass and of the uniform mixture's."""
     p = runs["pass"]
-    out = {"rows": [], "efficiency": {}}
+    out = {"rows": [], "efficiency": {}, "efficiency_uniform": {}}
     for name, m in (("object", mask), ("backdrop", ~mask)):
         sep = sum(runs[d]["cpu_s"] * _rel_noise(runs[d]["img"][:, 0], m) ** 2 for d in doses)
-        worst = max(_rel_noise(p["img"][:, i], m) ** 2 for i in range(len(doses)))
-        out["efficiency"][name] = sep / (p["cpu_s"] * worst)
+        for key, r in (("efficiency", p), ("efficiency_uniform", runs["uniform"])):
+            worst = max(_rel_noise(r["img"][:, i], m) ** 2 for i in range(len(doses)))
+            out[key][name] = sep / (r["cpu_s"] * worst)
     for i, d in enumerate(doses):
         out["rows"].append({"dose_ml": d, "cpu_s": runs[d]["cpu_s"],
                             **{f"{k}_{name}": _rel_noise(img, m) for name, m in (("object", mask), ("backdrop", ~mask))
                                for k, img in (("pass", p["img"][:, i]), ("own", runs[d]["img"][:, 0]))},
                             "mean_pass": float(p["img"][:, i].mean()), "mean_own": float(runs[d]["img"][:, 0].mean())})
-    out["pass_cpu_s"] = p["cpu_s"]
+    out["pass_cpu_s"], out["uniform_cpu_s"] = p["cpu_s"], runs["uniform"]["cpu_s"]
     return out
 
 
@@ -233,7 +238,8 @@ def _series_bench(args) -> None:
     print(f"Default rig, {spec.object.shape} ({material.name}), front view, camera noise off, {args.spp} spp, "
           f"doses {', '.join(f'{d:g}' for d in doses)} ml; noise = relative per-pixel std of S0 over {len(seeds)} seeds; "
           "series efficiency = sum over doses of (CPU s x variance) of their own renders / (CPU s of the pass x "
-          "the worst dose's variance in it); renders in turns, seed by seed, after a warm-up each\n")
+          "the worst dose's variance in it); the pass draws its hero dose by region (docs/dose-series.md), "
+          "beside it the same pass with the hero dose uniform; renders in turns, seed by seed, after a warm-up each\n")
     results = {}
     frames = [("small", {"render.width_px": args.width, "render.height_px": args.height}, None)]
     if args.strip_rows:
@@ -246,7 +252,8 @@ def _series_bench(args) -> None:
         size = f"{sp.width_px}x{rows} strip (full pixel pitch)" if rows else f"{sp.width_px}x{sp.height_px}"
         print(f"### {size}: pass {tab['pass_cpu_s']:.2f} CPU s against {sum(r['cpu_s'] for r in tab['rows']):.2f} "
               f"for the {len(doses)} renders; efficiency object {tab['efficiency']['object']:.2f}x, backdrop "
-              f"{tab['efficiency']['backdrop']:.2f}x\n")
+              f"{tab['efficiency']['backdrop']:.2f}x (the hero dose uniform: {tab['uniform_cpu_s']:.2f} CPU s, "
+              f"{tab['efficiency_uniform']['object']:.2f}x, {tab['efficiency_uniform']['backdrop']:.2f}x)\n")
         print("| dose ml | own render CPU s | noise object own / pass | noise backdrop own / pass | mean S0 own / pass |\n"
               "|---|---|---|---|---|")
         for r in tab["rows"]:

@@ -59,18 +59,21 @@ def _denoise(img: np.ndarray, den: str) -> np.ndarray:
     return img if d is None else denoise_stokes(img, "oidn", *d)
 
 
-def _crop_renders(win, spp: int, seed: int, overrides: dict | None = None, full_frame: bool = False):
+def _crop_renders(win, spp: int, seed: int, overrides: dict | None = None, full_frame: bool = False,
+                  mixture: str | None = None):
     """{dose: (h, w, 4)} of the references' doses (clean water alone, the test pass over
-    PASS_DOSES_ML), the CPU seconds, and the window's place (x, y) in the rendered crop."""
+    PASS_DOSES_ML, with the hero-dose ``mixture``), the CPU seconds, and the window's place (x, y)
+    in the rendered crop."""
     doses = (0.0,) + PASS_DOSES_ML
     if full_frame:
         spec = references.spec_of(win).with_overrides(overrides or {})
-        imgs, cpu = references.render_window(win, spp, seed, doses, overrides, 0, 0, spec.width_px, spec.height_px)
+        imgs, cpu = references.render_window(win, spp, seed, doses, overrides, 0, 0, spec.width_px, spec.height_px,
+                                             mixture=mixture)
         at = (win.x_px // R.PREVIEW_BLOCK, win.y_px // R.PREVIEW_BLOCK)
     else:
         imgs, cpu = references.render_window(win, spp, seed, doses, overrides, win.x_px - MARGIN_X_PX,
                                     win.y_px - MARGIN_Y_PX, R.WINDOW_W_PX + 2 * MARGIN_X_PX,
-                                    R.WINDOW_H_PX + 2 * MARGIN_Y_PX)
+                                    R.WINDOW_H_PX + 2 * MARGIN_Y_PX, mixture=mixture)
         at = (MARGIN_X_PX, MARGIN_Y_PX)
     return {d: imgs[doses.index(d)] for d in R.DOSES_ML}, cpu, at
 
@@ -117,15 +120,19 @@ def _evaluate(windows, settings, gain, noise, log, seeds=TEST_SEEDS) -> dict:
     runs = {label: {} for label in settings}
     by_spp = {}
     for label, (spp, den, preview) in settings.items():
-        by_spp.setdefault((spp, preview), []).append((label, den))
+        # the pass a denoised setting is made from takes the mixture a denoised scene takes
+        mixture = "regions" if den == "off" else "uniform"
+        by_spp.setdefault((spp, preview, mixture), []).append((label, den))
     size = {f"render.{k}": v for k, v in QUALITY_PRESETS["preview"].items() if k in ("width_px", "height_px")}
-    for (spp, preview), labels in by_spp.items():
+    for (spp, preview, mixture), labels in by_spp.items():
         for w in windows:
             ref = refs[w.name].blocks() if preview else refs[w.name]
             hh, ww = ref.a.shape[1:3]
             for seed in seeds:
-                raw, cpu, (x, y) = _crop_renders(w, spp, seed, size if preview else None, full_frame=preview)
-                log(f"  {w.name}: {spp} spp{' (preview size)' if preview else ''}, seed {seed}: {cpu:.0f} CPU s")
+                raw, cpu, (x, y) = _crop_renders(w, spp, seed, size if preview else None, full_frame=preview,
+                                                 mixture=mixture)
+                log(f"  {w.name}: {spp} spp{' (preview size)' if preview else ''}, {mixture} mixture, seed {seed}: "
+                    f"{cpu:.0f} CPU s")
                 for label, den in labels:
                     per = runs[label].setdefault(w.name, {})
                     for d, img in raw.items():

@@ -28,10 +28,11 @@ def spec_of(win: Window):
 
 def render_window(win: Window, spp: int, seed: int, doses_ml=DOSES_ML, extra_overrides: dict | None = None,
                   x_px: int | None = None, y_px: int | None = None, w_px: int = WINDOW_W_PX,
-                  h_px: int = WINDOW_H_PX) -> tuple[np.ndarray, float]:
+                  h_px: int = WINDOW_H_PX, mixture: str | None = None) -> tuple[np.ndarray, float]:
     """(doses, h, w, 4) S0..S3 of a crop at ``spp`` with ``seed`` and the CPU seconds it took: clean
-    water on its own, the turbid doses in one pass. The crop is the window unless (x, y, w, h) [px
-    of the rendered frame] say otherwise; ``extra_overrides``: scene keys on top (the preview's size)."""
+    water on its own, the turbid doses in one pass (``mixture``: its hero-dose mixture, None: the
+    scene's). The crop is the window unless (x, y, w, h) [px of the rendered frame] say otherwise;
+    ``extra_overrides``: scene keys on top (the preview's size)."""
     from ..materials import load_material
     from ..simulate import Shot, backend
     backend()
@@ -51,7 +52,7 @@ def render_window(win: Window, spp: int, seed: int, doses_ml=DOSES_ML, extra_ove
     if turbid:
         shot = Shot(spec, material, "front", turbid[0])
         if len(turbid) > 1:
-            scene = shot.series_scene(turbid, spp=spp)
+            scene = shot.series_scene(turbid, spp=spp, mixture=mixture)
             imgs = Shot.render_series(scene, seed, shot.sample_count(scene))
         else:
             scene = shot.scene(spp=spp)

@@ -60,17 +60,18 @@ spectral variants (one Dr.Jit symbolic loop, traced into the same kernel in LLVM
 
 **A dose series in one pass** (``dose_count`` > 0, rendered through ``simscatter_sensor``'s
 ``sample_doses``): the water's sigma_t and albedo per dose come as device arrays, each path draws a
-hero dose (stratified; with the probabilities of :func:`hero_dose_probs`, chosen by the first
-surface the camera ray meets in the water) and samples its free flights with that dose's sigma_t
-at the hero wavelength, and the free-flight factors leave T and r_u: the loop carries the scattering count n
-and the water length L, and every contribution is weighted per dose by :func:`dose_mix`, the
+hero dose (stratified; ``dose_mixture``: 1 / N each, or by the surface ahead of the path's first
+flight in the water with the probabilities of :func:`hero_dose_probs`) and samples its free
+flights with that dose's sigma_t at the hero wavelength, and the free-flight factors leave T and
+r_u: the loop carries the scattering count n and the water length L, and every contribution is weighted per dose by :func:`dose_mix`, the
 balance heuristic over (wavelength, dose) techniques in log space (docs/dose-series.md).
 
 Parameters: ``max_depth`` (-1), ``rr_depth`` (5), ``rr_cap_depth`` (:data:`RR_CAP_DEPTH`),
 ``water_ior`` / ``glass_ior`` / ``air_ior``, the switches ``wall_nee`` and ``spectral_mis`` (both
 on: the integrator; off: the benchmark's ablations), and for a dose series ``dose_count``,
 ``dose_wavelength_min_nm``, ``dose_wavelength_step_nm``, ``dose_wavelength_count``,
-``dose_sigma_t_per_m`` and ``dose_albedo`` (dose-major, comma-separated: :func:`dose_props`).
+``dose_sigma_t_per_m`` and ``dose_albedo`` (dose-major, comma-separated: :func:`dose_props`) and
+``dose_mixture`` (:data:`DOSE_MIXTURES`; "regions").
 """
 from __future__ import annotations
 
@@ -192,17 +193,29 @@ def dose_log_factor(dr, n, L, log_sig, sig_t):
     return dr.select(n > 0, n * log_sig, 0.0) - sig_t * L
 
 
-#: The hero dose's probabilities over a dose series, by what the camera ray meets first in the
-#: water (:func:`hero_dose_probs`): (a, b) of q_j ~ 1 + a (1 - x_j)^p + b x_j^p, x_j in [0, 1] the
-#: dose's rank from the lowest to the highest. An end dose has neighbours on one side only, so a
+#: The hero dose's probabilities over a dose series, by what lies ahead of the path's first flight
+#: in the water, the object or not (:func:`hero_dose_probs`): (a, b) of q_j ~ 1 + a (1 - x_j)^p +
+#: b x_j^p, p = HERO_DOSE_POWER, x_j in [0, 1] the dose's rank from the lowest to the highest. An end dose has neighbours on one side only, so a
 #: uniform choice leaves it 1.3x noisier than its own render; where the worst dose is differs: the
 #: object's is the highest (its light reaches the camera attenuated, and paths sampled for lower
 #: doses run too far), the backdrop's the lowest (its light is the unscattered transmission across
 #: the tank, which paths sampled for higher doses rarely keep). Measured on the default rig at
-#: 128x107, 16 spp (docs/experiments.md): each region's worst-dose variance 0.80x (object) and
-#: 0.86x (backdrop) the uniform choice's.
+#: 128x107, 16 spp (docs/experiments.md): each region's worst-dose variance 0.78-0.79x (object)
+#: and 0.87-0.89x (backdrop) the uniform choice's.
 HERO_DOSE_PROFILES = {"object": (3.0, 8.0), "backdrop": (7.0, 3.5)}
 HERO_DOSE_POWER = 6
+#: the integrator's ``dose_mixture``: the hero dose by region (the profiles above) or 1 / N each.
+#: A pass that will be denoised takes ``uniform`` (:func:`dose_mixture`).
+DOSE_MIXTURES = ("regions", "uniform")
+
+
+def dose_mixture(spec) -> str:
+    """The hero-dose mixture of a scene's passes: ``uniform`` when its images are denoised, else
+    ``regions``. The regions' profiles lower each region's worst dose (the object's 60 ml, the
+    backdrop's 10 ml) at the other doses' cost; after OIDN the object's 60 ml error is the
+    denoiser's own (unchanged where its input's error fell 14%), so there only the cost would show
+    (docs/experiments.md)."""
+    return "uniform" if spec.render.denoise != "off" else "regions"
 
 
 def hero_dose_probs(ranks, profile) -> list[float]:

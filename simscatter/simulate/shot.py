@@ -180,14 +180,17 @@ class Shot:
                           self.placed.world, spp=spp, extra=extra,
                           vertex_rgb=self.placed.vertex_rgb if albedo else None, object_emitter=emitter)
 
-    def series_scene(self, doses_ml, *, spp: int | None = None, extra: dict | None = None):
+    def series_scene(self, doses_ml, *, spp: int | None = None, extra: dict | None = None,
+                     mixture: str | None = None):
         """One scene that renders every dose of ``doses_ml`` [ml] from one set of paths
         (``simscatter_tank``'s dose series; :meth:`render_series` gives one Stokes image per dose).
         The doses must share the phase matrix (:func:`simscatter.medium.phase_groups`) and hold
-        at least one turbid dose, whose medium gives the scene its phase function."""
+        at least one turbid dose, whose medium gives the scene its phase function. ``mixture``:
+        the hero-dose mixture (:data:`simscatter.render.tank.DOSE_MIXTURES`; None: the scene's,
+        :func:`simscatter.render.tank.dose_mixture`)."""
         from ..medium import phase_groups
         from ..render.scene import build_scene, tank_integrator
-        from ..render.tank import dose_props
+        from ..render.tank import dose_mixture, dose_props
         doses = [float(d) for d in doses_ml]
         groups = phase_groups(self.spec, doses)
         if len(groups) != 1:
@@ -197,7 +200,8 @@ class Shot:
         phase_medium = next(m for m in mediums if m.dose_ml > 0)
         spec = self.render_spec
         return build_scene(spec, self.material, phase_medium, self.placed.world, spp=spp,
-                           extra=dict(extra or {}, integrator=tank_integrator(spec, dose_props(mediums))),
+                           extra=dict(extra or {}, integrator=tank_integrator(spec, dict(
+                               dose_props(mediums), dose_mixture=mixture or dose_mixture(self.spec)))),
                            vertex_rgb=self.placed.vertex_rgb)
 
     @staticmethod

@@ -27,6 +27,7 @@ from ..tank import (
     _mean4,
     _scale,
     _sum4,
+    DOSE_MIXTURES,
     HERO_DOSE_PROFILES,
     dose_mix,
     hero_dose_probs,
@@ -206,6 +207,10 @@ class TankIntegrator(mi.SamplingIntegrator):
          - 
          - per dose the water's sigma_t [1/m] and albedo on that grid, dose-major, comma-separated
            (:func:`simscatter.render.tank.dose_props`)
+       * - ``dose_mixture``
+         - regions
+         - a series' hero dose: ``regions`` (:data:`simscatter.render.tank.HERO_DOSE_PROFILES`, by
+           what the path meets first in the water) or ``uniform`` (1 / N each)
     """
 
     def __init__(self, props):
@@ -243,6 +248,10 @@ class TankIntegrator(mi.SamplingIntegrator):
             self.hero_q = {k: hero_dose_probs(ranks, v) for k, v in HERO_DOSE_PROFILES.items()}
             if not self.spectral_mis:
                 raise ValueError(f"{PLUGIN}: a dose series needs spectral_mis")
+        self.dose_mixture = str(props.get("dose_mixture", "regions"))
+        if self.dose_mixture not in DOSE_MIXTURES:
+            raise ValueError(f"{PLUGIN}: dose_mixture must be one of {', '.join(DOSE_MIXTURES)}, "
+                             f"got {self.dose_mixture!r}")
         if self.max_depth < -1 or self.max_depth == 0:
             raise ValueError(f"{PLUGIN}: max_depth must be -1 (unlimited) or >= 1")
         if self.rr_cap_depth < 0:
@@ -328,7 +337,7 @@ class TankIntegrator(mi.SamplingIntegrator):
         seed_hi = mi.UInt64(mi.UInt32(sampler.next_1d() * UINT32_SCALE))
         seed_lo = mi.UInt64(mi.UInt32(sampler.next_1d() * UINT32_SCALE))
         rng = mi.PCG32(dr.width(ray.o.x), (seed_hi << 32) | seed_lo, dr.arange(mi.UInt64, dr.width(ray.o.x)))
-        u_hero = acc.hero_sample(sampler)
+        u_hero, sig_t0 = acc.hero_sigma_t(sampler, sig_t0)
         chosen = mi.Bool(False)               # the hero dose is drawn (at the first flight in the water)
         obj = mi.Bool(False)                  # ... by the object's probabilities (else the backdrop's)
         T = mi.Spectrum(1.0)                  # Mueller throughput f / p_hero
@@ -571,8 +580,8 @@ class _OneDose:
         self.spectral_mis = integrator.spectral_mis
 
     @staticmethod
-    def hero_sample(sampler):
-        return None
+    def hero_sigma_t(sampler, sig_t0):
+        return None, sig_t0
 
     @staticmethod
     def hero_dose(si, rig, in_water, chosen, obj, sig_t0, u_hero):
@@ -624,12 +633,24 @@ class _DoseSeries:
 
     def __init__(self, integrator, doses, resp_w):
         self.n_doses, self.doses, self.resp_w = integrator.n_doses, doses, resp_w
+        self.regions = integrator.dose_mixture == "regions" and self.n_doses > 1
         self.q_obj, self.q_bd = integrator.hero_q["object"], integrator.hero_q["backdrop"]
 
-    def hero_sample(self, sampler):
-        """The hero dose's uniform sample, stratified over the pixel's samples as the hero
-        wavelength is (one dose: none, the sampler's dimensions as without)."""
-        return sampler.next_1d() if self.n_doses > 1 else None
+    def hero_sigma_t(self, sampler, sig_t0):
+        """(u, sigma_t): the hero dose's uniform sample, stratified over the pixel's samples as the
+        hero wavelength is, and the hero wavelength's sigma_t at that dose, with which free flights
+        are sampled. ``uniform``: the dose drawn now, each with 1 / N; ``regions``: at the path's
+        first flight in the water (:meth:`hero_dose`). One dose: no sample (the sampler's
+        dimensions as without)."""
+        sig_t0 = self.doses[0][3][0]
+        if self.n_doses == 1:
+            return None, sig_t0
+        u = sampler.next_1d()
+        if not self.regions:
+            hero = mi.UInt32(dr.minimum(u * self.n_doses, self.n_doses - 1))
+            for d in range(1, self.n_doses):
+                sig_t0 = dr.select(hero == d, self.doses[d][3][0], sig_t0)
+        return u, sig_t0
 
     def hero_dose(self, si, rig, in_water, chosen, obj, sig_t0, u_hero):
         """At the path's first flight in the water, its hero dose: drawn with the object's
@@ -637,8 +658,8 @@ class _DoseSeries:
         (:data:`simscatter.render.tank.HERO_DOSE_PROFILES`); free flights are then sampled with
         sigma_t of the hero wavelength at that dose. Before it the path has no length in the water,
         and every dose weighs it alike. Returns (chosen, obj, sig_t0)."""
-        if self.n_doses == 1:
-            return chosen, obj, self.doses[0][3][0]
+        if not self.regions:
+            return chosen, obj, sig_t0
         first = in_water & ~chosen
         obj = dr.select(first, si.is_valid() & (si.shape != mi.ShapePtr(rig.water)), obj)
         hero = pick_dose(dr, mi, u_hero, self.q(obj))
@@ -648,7 +669,9 @@ class _DoseSeries:
         return chosen | first, obj, dr.select(first, s0, sig_t0)
 
     def q(self, obj):
-        """The hero dose's probabilities of the path (per lane)."""
+        """The hero dose's probabilities of the path (per lane; None: 1 / N each)."""
+        if not self.regions:
+            return None
         return [dr.select(obj, a, b) for a, b in zip(self.q_obj, self.q_bd)]
 
     def zero(self):
