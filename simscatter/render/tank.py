@@ -63,8 +63,9 @@ spectral variants (one Dr.Jit symbolic loop, traced into the same kernel in LLVM
 hero dose (stratified; ``dose_mixture``: 1 / N each, or by the surface ahead of the path's first
 flight in the water with the probabilities of :func:`hero_dose_probs`) and samples its free
 flights with that dose's sigma_t at the hero wavelength, and the free-flight factors leave T and
-r_u: the loop carries the scattering count n and the water length L, and every contribution is weighted per dose by :func:`dose_mix`, the
-balance heuristic over (wavelength, dose) techniques in log space (docs/dose-series.md).
+r_u: the loop carries the scattering count n and the water length L, and every contribution is
+weighted per dose by :func:`dose_mix`, the balance heuristic over (wavelength, dose) techniques in
+log space (docs/dose-series.md).
 
 Parameters: ``max_depth`` (-1), ``rr_depth`` (5), ``rr_cap_depth`` (:data:`RR_CAP_DEPTH`),
 ``water_ior`` / ``glass_ior`` / ``air_ior``, the switches ``wall_nee`` and ``spectral_mis`` (both
@@ -195,13 +196,13 @@ def dose_log_factor(dr, n, L, log_sig, sig_t):
 
 #: The hero dose's probabilities over a dose series, by what lies ahead of the path's first flight
 #: in the water, the object or not (:func:`hero_dose_probs`): (a, b) of q_j ~ 1 + a (1 - x_j)^p +
-#: b x_j^p, p = HERO_DOSE_POWER, x_j in [0, 1] the dose's rank from the lowest to the highest. An end dose has neighbours on one side only, so a
-#: uniform choice leaves it 1.3x noisier than its own render; where the worst dose is differs: the
-#: object's is the highest (its light reaches the camera attenuated, and paths sampled for lower
-#: doses run too far), the backdrop's the lowest (its light is the unscattered transmission across
-#: the tank, which paths sampled for higher doses rarely keep). Measured on the default rig at
-#: 128x107, 16 spp (docs/experiments.md): each region's worst-dose variance 0.78-0.79x (object)
-#: and 0.87-0.89x (backdrop) the uniform choice's.
+#: b x_j^p, p = HERO_DOSE_POWER, x_j in [0, 1] the dose's rank from the lowest to the highest. An
+#: end dose has neighbours on one side only, so a uniform choice leaves it 1.3x noisier than its
+#: own render; where the worst dose is differs: the object's is the highest (its light reaches the
+#: camera attenuated, and paths sampled for lower doses run too far), the backdrop's the lowest (its
+#: light is the unscattered transmission across the tank, which paths sampled for higher doses
+#: rarely keep). Measured on the default rig at 128x107, 16 spp (docs/experiments.md): each
+#: region's worst-dose variance 0.78-0.79x (object) and 0.87-0.89x (backdrop) the uniform choice's.
 HERO_DOSE_PROFILES = {"object": (3.0, 8.0), "backdrop": (7.0, 3.5)}
 HERO_DOSE_POWER = 6
 #: the integrator's ``dose_mixture``: the hero dose by region (the profiles above) or 1 / N each.

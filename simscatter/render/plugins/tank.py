@@ -412,7 +412,8 @@ class TankIntegrator(mi.SamplingIntegrator):
             active &= dr.any(T[0, 0] != 0)          # a black surface ends the path
             # Russian roulette on the MIS-weighted throughput, as volpath does (with eta^2)
             rr = active & (depth > self.rr_depth)
-            q = rr_survival(dr, acc.throughput(T, r_u, n_sc, len_w, rr, obj) * dr.square(eta), depth, self.rr_cap_depth)
+            q = rr_survival(dr, acc.throughput(T, r_u, n_sc, len_w, rr, obj) * dr.square(eta), depth,
+                            self.rr_cap_depth)
             active &= ~rr | (rng.next_float32() < q)
             T = dr.select(rr, T * dr.rcp(q), T)
         return acc.result(L)
@@ -511,7 +512,8 @@ class TankIntegrator(mi.SamplingIntegrator):
             f_v = dr.select(scatter, M_ph, f_s)
             p_dir = dr.select(scatter, M_ph[0, 0], mi.UnpolarizedSpectrum(p_s))
             v = _matvec(T, _matvec(f_v, chain))
-            L = acc.connection(L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w, obj)
+            L = acc.connection(L, v, Le_y, vis, pdf_c, pdf_m, p_dir, tr_c, r_u, n_sc, len_w, in_water, dist_w,
+                               obj)
         return L
 
     def _sample_direction(self, rng, si, mei, bsdf, phase, pctx, ctx, T, r_u, r_l, scatter, surf, vertex):
