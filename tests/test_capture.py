@@ -92,7 +92,8 @@ def test_stokes_identities(rendered):
 @pytest.mark.slow
 def test_same_seed_same_bytes_other_seed_differs(rendered):
     a, b, c = (_files(rendered / x) for x in "abc")
-    assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
+    assert a.keys() == b.keys()
+    assert [str(k) for k in a if a[k] != b[k]] == []     # the files that differ, if any
     mat = [k for k in a if k.suffix == ".mat"]
     assert mat and all(a[k] != c[k] for k in mat)
 
