@@ -173,7 +173,7 @@ def _integrator_bench(args) -> None:
 
 def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
     """A pass over ``doses`` (the hero dose by region, and uniform) and each dose's own render,
-    warm-up first, then in turns seed by seed. Returns (runs, mask): per label ("pass", "uniform"
+    warm-up first, then in turns seed by seed (every other seed in the reverse order). Returns (runs, mask): per label ("pass", "uniform"
     and each dose) CPU and wall seconds per render and the S0 images (seed, dose, h, w); ``rows``: a
     full-width strip of that many rows (full pixel pitch)."""
     shot = Shot(spec, material, "front", doses[0])
@@ -195,8 +195,10 @@ def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
     for sc, render in scenes.values():   # warm-up: kernels compiled and cached
         render(sc, 1)
     runs = {label: {"s": 0.0, "cpu_s": 0.0, "img": []} for label in scenes}
-    for seed in seeds:
-        for label, (sc, render) in scenes.items():
+    for i, seed in enumerate(seeds):
+        # every other seed in the reverse order: a drift of the machine's speed within a round
+        # falls on the passes and on the own renders alike
+        for label, (sc, render) in (list(scenes.items()) if i % 2 == 0 else list(scenes.items())[::-1]):
             t0, c0 = time.perf_counter(), time.process_time()
             img = render(sc, seed)
             runs[label]["s"] += (time.perf_counter() - t0) / len(seeds)
