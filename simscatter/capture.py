@@ -282,9 +282,8 @@ class _Series:
         self.render_clean()     # clean water, first: a live Mie phase function would slow it
         self.render_doses()     # every dose from one set of paths
         self.trace()            # the ground truth (or the clean capture's)
-        on = self.spec.render.denoise != "off"
-        self.note(f"denoising ({self.spec.render.denoise})" if on else "developing")
-        denoise = self.shot.denoise if on else (lambda stokes: stokes)
+        self.note(f"denoising ({self.spec.render.denoise})" if self.spec.render.denoise != "off" else "developing")
+        denoise = self.denoiser()
         # Each dose's denoiser call runs on a thread while the sample before it is developed and
         # written (OIDN leaves the GIL): the same calls on the same images, so the same bytes.
         # "denoise" times what the samples wait for it.
@@ -297,17 +296,15 @@ class _Series:
                     ahead = pool.submit(denoise, self.stokes[i + 1])
                 yield self.finish(i, crop_placement, stokes)   # gain (first dose), camera, sidecar
 
-    def denoised(self, stokes: np.ndarray) -> np.ndarray:
-        """A render through ``render.denoise`` (before the camera)."""
-        if self.spec.render.denoise == "off":
-            return stokes
-        with _timed(self.t, "denoise"):
-            return self.shot.denoise(stokes)
+    def denoiser(self):
+        """A render's way through ``render.denoise`` (before the camera): the identity when off."""
+        return self.shot.denoise if self.spec.render.denoise != "off" else (lambda stokes: stokes)
 
     def expose(self, stokes0: np.ndarray) -> None:
         """The gain from the first dose: fixed, or the clean frame's (auto); the clean capture with it."""
         if self.clean_stokes is not None:
-            self.clean_stokes = self.denoised(self.clean_stokes)
+            with _timed(self.t, "denoise"):
+                self.clean_stokes = self.denoiser()(self.clean_stokes)
         self.gain = exposure_gain(self.spec, stokes0, self.clean_stokes, self.clean,
                                   frame_clean=lambda: frame_clean_stokes(self.shot, self.seed, self.spp))
 

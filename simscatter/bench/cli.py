@@ -173,9 +173,9 @@ def _integrator_bench(args) -> None:
 
 def _series_runs(spec, material, doses, spp, seeds, rows: int | None = None):
     """A pass over ``doses`` (the hero dose by region, and uniform) and each dose's own render,
-    warm-up first, then in turns seed by seed (every other seed in the reverse order). Returns (runs, mask): per label ("pass", "uniform"
-    and each dose) CPU and wall seconds per render and the S0 images (seed, dose, h, w); ``rows``: a
-    full-width strip of that many rows (full pixel pitch)."""
+    warm-up first, then in turns seed by seed (every other seed in the reverse order). Returns
+    (runs, mask): per label ("pass", "uniform" and each dose) CPU and wall seconds per render and
+    the S0 images (seed, dose, h, w); ``rows``: a full-width strip of that many rows (full pitch)."""
     shot = Shot(spec, material, "front", doses[0])
     mask = shot.trace(shot.scene(albedo=False, spp=1)).mask
     if rows:   # a crop of the frame: its own pixels (Mitsuba's film crop)

@@ -7,7 +7,6 @@ rendered again in memory when needed, with the same seed, hence the same bytes).
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -17,7 +16,7 @@ from .._outdir import refuse_other_kind, remove_leftovers, writing
 from . import layout
 from .plan import Plan
 from .state import Journal, check_plan, touched, verified, write_plan
-from .worker import NO_SPACE, bytes_bound
+from .worker import NO_SPACE, bytes_bound, free_bytes
 
 
 class Progress:
@@ -80,9 +79,8 @@ def _no_space(rec: dict) -> bool:
 def space_line(out: Path, need_bytes: int) -> str:
     """The free space of ``out``'s file system beside what a run writes at most (and what happens
     when it does not fit)."""
-    try:
-        free = shutil.disk_usage(out).free
-    except OSError:
+    free = free_bytes(out)
+    if free is None:
         return "the output's file system does not say how much space it has free"
     line = f"{free / 1e9:.3g} GB free in {out}"
     if free < need_bytes:

@@ -56,17 +56,22 @@ def bytes_bound(job: Job, spec, n_samples: int) -> int:
                                           truth=job.truth, separate=job.separate)
 
 
+def free_bytes(out: Path) -> int | None:
+    """The free space of ``out``'s file system [bytes]; None where it does not say."""
+    try:
+        return shutil.disk_usage(out).free
+    except OSError:
+        return None
+
+
 def check_space(out: Path, job: Job, spec, n_samples: int) -> None:
     """Raise :class:`NoSpace` unless the file system of ``out`` has room for ``n_samples`` samples
     of ``job`` at their upper bound (:func:`bytes_bound`): a sweep that fills its disk overnight
     fails the rest in seconds instead of rendering each for minutes and failing its write. A file
     system that does not report its free space is trusted."""
     need = bytes_bound(job, spec, n_samples)
-    try:
-        free = shutil.disk_usage(out).free
-    except OSError:
-        return
-    if free < need:
+    free = free_bytes(out)
+    if free is not None and free < need:
         raise NoSpace(f"{NO_SPACE} in {out}: {free / 1e6:.0f} MB free, this object-view's {n_samples} samples "
                       f"need up to {need / 1e6:.0f} MB; not rendered (free space and rerun the same command to resume)")
 

@@ -231,19 +231,18 @@ class TankIntegrator(mi.SamplingIntegrator):
         if self.n_doses:
             self.dose_grid = (float(props["dose_wavelength_min_nm"]), float(props["dose_wavelength_step_nm"]),
                               int(props["dose_wavelength_count"]))
-            tables = []
-            for key in ("dose_sigma_t_per_m", "dose_albedo"):
-                vals = [float(v) for v in str(props[key]).split(",")]
-                if len(vals) != self.n_doses * self.dose_grid[2]:
-                    raise ValueError(f"{PLUGIN}: {key} needs dose_count x dose_wavelength_count values")
-                tables.append(mi.Float(vals))
-            self.dose_sigma_t, self.dose_albedo = tables
-            # the hero dose's probabilities per dose, by the doses' ranks in concentration
-            # (their mean sigma_t over the grid)
             n_grid = self.dose_grid[2]
-            sig = [float(v) for v in str(props["dose_sigma_t_per_m"]).split(",")]
-            mean = [sum(sig[d * n_grid:(d + 1) * n_grid]) for d in range(self.n_doses)]
-            order = sorted(range(self.n_doses), key=lambda d: mean[d])
+            vals = {}
+            for key in ("dose_sigma_t_per_m", "dose_albedo"):
+                vals[key] = [float(v) for v in str(props[key]).split(",")]
+                if len(vals[key]) != self.n_doses * n_grid:
+                    raise ValueError(f"{PLUGIN}: {key} needs dose_count x dose_wavelength_count values")
+            self.dose_sigma_t, self.dose_albedo = (mi.Float(v) for v in vals.values())
+            # the hero dose's probabilities per dose, by the doses' ranks in concentration
+            # (their sigma_t summed over the grid)
+            sig = vals["dose_sigma_t_per_m"]
+            total = [sum(sig[d * n_grid:(d + 1) * n_grid]) for d in range(self.n_doses)]
+            order = sorted(range(self.n_doses), key=lambda d: total[d])
             ranks = [order.index(d) for d in range(self.n_doses)]
             self.hero_q = {k: hero_dose_probs(ranks, v) for k, v in HERO_DOSE_PROFILES.items()}
             if not self.spectral_mis:
